@@ -1,0 +1,1 @@
+//! Supervised baselines (TD3-GRU). Filled by the foundation-policy work; not yet shipped.

@@ -1,0 +1,54 @@
+//! The `fpmem` command-line tool. `main.rs` only calls [`main`].
+
+pub mod collect;
+pub mod dataset;
+pub mod env;
+pub mod progress;
+pub mod quickstart;
+
+use clap::{Parser, Subcommand};
+
+/// What a command returns: the process exit code, or an error to print.
+pub type CliResult = Result<i32, Box<dyn std::error::Error>>;
+
+/// fpmem — zero-shot RL under partial observability: foundation policies with memory.
+#[derive(Debug, Parser)]
+#[command(name = "fpmem", version, about, long_about = None)]
+pub struct Cli {
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Top-level commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Environments: list, check, replay.
+    #[command(subcommand)]
+    Env(env::EnvCommand),
+    /// Collect an offline dataset with an exploration policy (ExORL layout).
+    Collect(collect::CollectArgs),
+    /// The README's main job: a short end-to-end run on CPU on the default task.
+    Quickstart(quickstart::QuickstartArgs),
+    /// Datasets: info.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
+}
+
+/// Parses `std::env::args`, runs the command, and returns the exit code.
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Env(cmd) => env::run(cmd),
+        Command::Collect(args) => collect::run(args),
+        Command::Dataset(cmd) => dataset::run(cmd),
+        Command::Quickstart(args) => quickstart::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            2
+        }
+    }
+}

@@ -1,0 +1,26 @@
+//! # fpmem — foundation policies with memory
+//!
+//! Zero-shot reinforcement learning under partial observability. A foundation policy
+//! (FB: forward–backward representations; HILP: Hilbert successor features) is pre-trained
+//! offline without rewards; at test time a task is given as reward-labelled states, its vector
+//! `z` is inferred in closed form, and the policy acts with no further training. Policies
+//! condition on a memory model over the history of (observation, action) pairs.
+//!
+//! Crate layout:
+//! - [`envs`]: the [`envs::ContextualEnv`] trait, the POPGym environments and the registry
+//!   [`envs::make`].
+//! - [`memory`]: memory models (trait `MemoryModel`).
+//! - [`data`]: offline episodes, the ExORL `.npz` layout, datasets and the window sampler.
+//! - [`eval`]: metrics (IQM, mean ± std, MMER).
+//! - [`fp`], [`baselines`]: foundation policies and baselines (filled by later work).
+
+pub mod baselines;
+pub mod cli;
+pub mod data;
+pub mod envs;
+pub mod error;
+pub mod eval;
+pub mod fp;
+pub mod memory;
+
+pub use error::{Error, Result};
