@@ -77,6 +77,24 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A checkpoint that cannot be written or read, or belongs to another architecture.
+    #[error("bad checkpoint {}: {reason}", path.display())]
+    BadCheckpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A loss or metric became NaN or infinite during training.
+    #[error("non-finite {what} at step {step}: {value}; the last good checkpoint is kept")]
+    NonFinite {
+        /// Which quantity.
+        what: String,
+        /// The learning step.
+        step: u64,
+        /// The value.
+        value: f64,
+    },
     /// A JSON input (e.g. for `fpmem env replay`) that does not parse.
     #[error("bad input: {0}")]
     BadInput(String),

@@ -22,5 +22,6 @@ pub mod error;
 pub mod eval;
 pub mod fp;
 pub mod memory;
+pub mod train;
 
 pub use error::{Error, Result};

@@ -1,10 +1,14 @@
 //! The `fpmem` command-line tool. `main.rs` only calls [`main`].
 
+pub mod backend;
+pub mod bench;
 pub mod collect;
 pub mod dataset;
 pub mod env;
 pub mod progress;
 pub mod quickstart;
+pub mod selftest;
+pub mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -28,8 +32,16 @@ pub enum Command {
     Env(env::EnvCommand),
     /// Collect an offline dataset with an exploration policy (ExORL layout).
     Collect(collect::CollectArgs),
+    /// Benchmarks: ms per learning step.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// Pre-train a foundation policy offline and evaluate it zero-shot.
+    Train(train::TrainArgs),
     /// The README's main job: a short end-to-end run on CPU on the default task.
     Quickstart(quickstart::QuickstartArgs),
+    /// Run the memory models' conformance checks (step ≡ sequence, causality, gradients, …)
+    /// on a backend.
+    Selftest(selftest::SelftestArgs),
     /// Datasets: info.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -43,6 +55,9 @@ pub fn main() -> i32 {
         Command::Collect(args) => collect::run(args),
         Command::Dataset(cmd) => dataset::run(cmd),
         Command::Quickstart(args) => quickstart::run(args),
+        Command::Selftest(args) => selftest::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
     };
     match result {
         Ok(code) => code,

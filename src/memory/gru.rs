@@ -139,8 +139,7 @@ impl<B: Backend> GruLayer<B> {
             .reshape([l, n, 3 * hd]);
         let mut h = h0;
         let mut outs = Vec::with_capacity(l);
-        for t in 0..l {
-            let gi_t = gi.clone().narrow(0, t, 1).reshape([n, 3 * hd]);
+        for gi_t in split_time(gi) {
             h = self.cell(gi_t, h);
             outs.push(h.clone());
         }
@@ -151,6 +150,24 @@ impl<B: Backend> GruLayer<B> {
     fn step(&self, x: Tensor<B, 2>, h: Tensor<B, 2>) -> Tensor<B, 2> {
         self.cell(self.input_projection(x), h)
     }
+}
+
+/// Splits a time-major `[L, N, W]` tensor into `L` tensors `[N, W]`, through `⌈√L⌉`-step
+/// blocks. Burn's slice backward materialises a zero gradient of the *sliced* tensor's full
+/// shape, so `L` direct slices would cost `L` full-size gradient tensors in the backward pass;
+/// two levels cost about `2√L` (a 4× saving at `L = 64`).
+fn split_time<B: Backend>(x: Tensor<B, 3>) -> Vec<Tensor<B, 2>> {
+    let [l, n, w] = x.dims();
+    let block = (l as f64).sqrt().ceil() as usize;
+    let mut out = Vec::with_capacity(l);
+    let mut start = 0;
+    while start < l {
+        let len = block.min(l - start);
+        let chunk = x.clone().narrow(0, start, len);
+        out.extend((0..len).map(|t| chunk.clone().narrow(0, t, 1).reshape([n, w])));
+        start += len;
+    }
+    out
 }
 
 /// Stacked GRU memory (see the [module docs](crate::memory::gru)). Build with [`GruMemoryConfig`].

@@ -1,0 +1,57 @@
+//! `fpmem selftest`: the backend-generic conformance checks of the memory models
+//! ([`crate::memory::conformance`]) on a chosen backend — the same checks `cargo test` runs on
+//! ndarray, for CUDA builds on a GPU machine.
+
+use super::CliResult;
+use super::backend::BackendKind;
+use crate::memory::conformance;
+use burn::backend::Autodiff;
+use clap::Args;
+use std::time::Instant;
+
+/// Arguments of `fpmem selftest`.
+#[derive(Debug, Args)]
+pub struct SelftestArgs {
+    /// Backend to run on.
+    #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
+    pub backend: BackendKind,
+    /// Tolerance on max |a − b| (the issue: 1e-5 on ndarray, 1e-4 on CUDA).
+    #[arg(long)]
+    pub tol: Option<f32>,
+}
+
+/// Runs the self-test; exits non-zero if a check fails.
+pub fn run(args: SelftestArgs) -> CliResult {
+    let tol = args.tol.unwrap_or(match args.backend {
+        BackendKind::Ndarray => 1e-5,
+        BackendKind::Cuda => 1e-4,
+    });
+    let t = Instant::now();
+    let reports = crate::with_backend!(args.backend, |B, device| {
+        conformance::run_all::<Autodiff<B>>(&device, tol)
+            .map_err(Box::<dyn std::error::Error>::from)
+    })?;
+    let failed = reports.iter().filter(|r| !r.passed).count();
+    println!(
+        "{:<34} {:<12} {:>12} {:>10}  result",
+        "check", "model", "max |diff|", "tol"
+    );
+    for r in &reports {
+        println!(
+            "{:<34} {:<12} {:>12.3e} {:>10.1e}  {}",
+            r.check,
+            r.model,
+            r.max_abs_diff,
+            r.tolerance,
+            if r.passed { "ok" } else { "FAILED" }
+        );
+    }
+    println!(
+        "{} checks on {:?}, {} failed, {:.1} s",
+        reports.len(),
+        args.backend,
+        failed,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(if failed == 0 { 0 } else { 1 })
+}

@@ -1,0 +1,168 @@
+//! Zero-shot evaluation (`algorithms.md` §8, §9, §12): infer z from reward-labelled dataset
+//! states, then roll out the policy with no further training.
+//!
+//! Rollouts use POPGym's re-conditioning mode (§9): at step t the policy re-encodes the window of
+//! the last L observations (zero padding before the episode start) with the action taken before
+//! each, from a fresh memory state. Several rollouts run in lockstep as one batch.
+
+use crate::data::Dataset;
+use crate::envs::{ActionSpace, ContextualEnv};
+use crate::fp::codec::{IoCodec, argmax};
+use crate::fp::fb::FbPolicy;
+use crate::{Error, Result};
+use burn::tensor::backend::Backend;
+use burn::tensor::{Int, Tensor, TensorData};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// `n` reward-labelled goals drawn uniformly over the dataset's transitions: the observation
+/// after a transition (`observation[t]`, `t ≥ 1`) and its stored reward. Returns the encoded
+/// goals `[n, n_g]` (row-major) and rewards `[n]`.
+pub fn labelled_goals(
+    ds: &Dataset,
+    codec: &IoCodec,
+    n: usize,
+    seed: u64,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let total = ds.num_transitions();
+    if total == 0 {
+        return Err(Error::InvalidConfig(
+            "z-inference needs a dataset with transitions".into(),
+        ));
+    }
+    // Cumulative transition counts per episode, to draw (episode, step) uniformly.
+    let mut cum = Vec::with_capacity(ds.num_episodes());
+    let mut acc = 0usize;
+    for ep in ds.episodes() {
+        acc += ep.transitions();
+        cum.push(acc);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut goals = Vec::with_capacity(n * codec.obs_width());
+    let mut rewards = Vec::with_capacity(n);
+    for _ in 0..n {
+        let k = rng.random_range(0..total);
+        let e = cum.partition_point(|&c| c <= k);
+        let start = if e == 0 { 0 } else { cum[e - 1] };
+        let t = k - start + 1;
+        let ep = &ds.episodes()[e];
+        codec.encode_obs_into(ep.observation(t), &mut goals);
+        rewards.push(ep.rewards()[t]);
+    }
+    Ok((goals, rewards))
+}
+
+/// The last L encoded observations and previous actions of one rollout.
+#[derive(Debug, Clone)]
+struct History {
+    window: usize,
+    obs_w: usize,
+    act_w: usize,
+    /// `[L, obs_w]`, oldest first.
+    obs: Vec<f32>,
+    /// `[L, act_w]`: the action taken before each observation.
+    prev: Vec<f32>,
+    /// Episode step of the newest observation.
+    t: i64,
+}
+
+impl History {
+    fn new(window: usize, obs_w: usize, act_w: usize) -> Self {
+        History {
+            window,
+            obs_w,
+            act_w,
+            obs: vec![0.0; window * obs_w],
+            prev: vec![0.0; window * act_w],
+            t: -1,
+        }
+    }
+
+    fn push(&mut self, obs: &[f32], prev_action: &[f32]) {
+        self.obs.drain(..self.obs_w);
+        self.obs.extend_from_slice(obs);
+        self.prev.drain(..self.act_w);
+        self.prev.extend_from_slice(prev_action);
+        self.t += 1;
+    }
+
+    fn first_step(&self) -> i64 {
+        self.t - self.window as i64 + 1
+    }
+}
+
+/// Returns of `envs.len()` zero-shot rollouts of an FB policy with task vector `z: [1, d]`,
+/// env `i` reset with `seeds[i]`, re-conditioning on windows of length `window`.
+pub fn rollout_fb<B: Backend>(
+    policy: &FbPolicy<B>,
+    codec: &IoCodec,
+    envs: &mut [Box<dyn ContextualEnv>],
+    seeds: &[Option<u64>],
+    z: Tensor<B, 2>,
+    window: usize,
+) -> Result<Vec<f64>> {
+    let n = envs.len();
+    if n == 0 || seeds.len() != n || window == 0 {
+        return Err(Error::InvalidConfig(
+            "rollout needs ≥ 1 environment, one seed per environment and a window ≥ 1".into(),
+        ));
+    }
+    let device = z.device();
+    let (ow, aw) = (codec.obs_width(), codec.action_width());
+    let discrete = matches!(envs[0].spec().action_space, ActionSpace::Discrete(_));
+    let mut hist: Vec<History> = (0..n).map(|_| History::new(window, ow, aw)).collect();
+    let mut returns = vec![0.0; n];
+    let mut running = vec![true; n];
+    let zero_action = vec![0.0; aw];
+    let mut enc = Vec::with_capacity(ow);
+    for i in 0..n {
+        let obs = envs[i].reset(seeds[i]);
+        enc.clear();
+        codec.encode_obs_into(&obs, &mut enc);
+        hist[i].push(&enc, &zero_action);
+    }
+    let zb = z.repeat_dim(0, n);
+    while running.iter().any(|&r| r) {
+        let mut obs = Vec::with_capacity(n * window * ow);
+        let mut prev = Vec::with_capacity(n * window * aw);
+        let mut first = Vec::with_capacity(n);
+        for h in &hist {
+            obs.extend_from_slice(&h.obs);
+            prev.extend_from_slice(&h.prev);
+            first.push(h.first_step());
+        }
+        let obs = Tensor::<B, 3>::from_data(TensorData::new(obs, [n, window, ow]), &device);
+        let prev = Tensor::<B, 3>::from_data(TensorData::new(prev, [n, window, aw]), &device);
+        let first = Tensor::<B, 1, Int>::from_data(TensorData::new(first, [n]), &device);
+        let acts = policy.act_window(obs, prev, first, zb.clone())?;
+        let acts: Vec<f32> = acts
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .map_err(|e| Error::BadInput(format!("reading actions: {e:?}")))?;
+        for i in 0..n {
+            if !running[i] {
+                continue;
+            }
+            let row = &acts[i * aw..(i + 1) * aw];
+            let (action, encoded) = if discrete {
+                let k = argmax(row);
+                let a = crate::envs::Action::Discrete(k);
+                let e = codec.encode_action(&a);
+                (a, e)
+            } else {
+                (codec.decode_continuous(row), row.to_vec())
+            };
+            let step = envs[i].step(&action)?;
+            returns[i] += step.reward;
+            if step.terminated || step.truncated {
+                running[i] = false;
+                continue;
+            }
+            enc.clear();
+            codec.encode_obs_into(&step.observation, &mut enc);
+            hist[i].push(&enc, &encoded);
+        }
+    }
+    Ok(returns)
+}

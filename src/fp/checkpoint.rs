@@ -1,0 +1,98 @@
+//! Atomic checkpoint files for Burn modules (named MessagePack records, full precision).
+
+use crate::{Error, Result};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder};
+use burn::tensor::Tensor;
+use burn::tensor::backend::Backend;
+use std::path::{Path, PathBuf};
+
+fn recorder() -> NamedMpkFileRecorder<FullPrecisionSettings> {
+    NamedMpkFileRecorder::<FullPrecisionSettings>::new()
+}
+
+/// The file a module named `name` is stored in under `dir`.
+pub fn module_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.mpk"))
+}
+
+/// Saves `module` as `dir/<name>.mpk`: written to a temporary file in `dir`, then renamed, so a
+/// crash never leaves a half-written checkpoint.
+pub fn save_module<B: Backend, M: Module<B>>(module: M, dir: &Path, name: &str) -> Result<()> {
+    // Burn's file recorders set the extension themselves: a stem without one gets `.mpk`.
+    let tmp_stem = dir.join(format!(".tmp-{}-{name}", std::process::id()));
+    let tmp = PathBuf::from(format!("{}.mpk", tmp_stem.display()));
+    module
+        .save_file(&tmp_stem, &recorder())
+        .map_err(|e| Error::BadCheckpoint {
+            path: tmp.clone(),
+            reason: format!("could not write: {e}"),
+        })?;
+    let dst = module_path(dir, name);
+    std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
+    Ok(())
+}
+
+/// Loads `dir/<name>.mpk` into `module` (which fixes the architecture).
+///
+/// # Errors
+/// [`Error::BadCheckpoint`] when the file is missing, corrupt, or from another architecture.
+pub fn load_module<B: Backend, M: Module<B>>(
+    module: M,
+    dir: &Path,
+    name: &str,
+    device: &B::Device,
+) -> Result<M> {
+    let path = module_path(dir, name);
+    if !path.exists() {
+        return Err(Error::BadCheckpoint {
+            path,
+            reason: "file not found".into(),
+        });
+    }
+    let expected = shapes(&module);
+    let loaded =
+        module
+            .load_file(&path, &recorder(), device)
+            .map_err(|e| Error::BadCheckpoint {
+                path: path.clone(),
+                reason: format!("does not match this architecture or is corrupt: {e}"),
+            })?;
+    // Burn's records do not check parameter shapes on load; a checkpoint of another
+    // architecture would silently replace them.
+    let got = shapes(&loaded);
+    if got != expected {
+        let first = expected
+            .iter()
+            .zip(&got)
+            .position(|(a, b)| a != b)
+            .unwrap_or(expected.len().min(got.len()));
+        return Err(Error::BadCheckpoint {
+            path,
+            reason: format!(
+                "comes from another architecture: {} parameters of shapes starting {:?} where \
+                 this model has {} starting {:?} (first difference at parameter {first})",
+                got.len(),
+                got.get(first),
+                expected.len(),
+                expected.get(first)
+            ),
+        });
+    }
+    Ok(loaded)
+}
+
+struct Shapes(Vec<Vec<usize>>);
+
+impl<B: Backend> ModuleVisitor<B> for Shapes {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
+        self.0.push(p.val().dims().to_vec());
+    }
+}
+
+/// The shapes of every float parameter of a module, in traversal order.
+pub fn shapes<B: Backend, M: Module<B>>(module: &M) -> Vec<Vec<usize>> {
+    let mut v = Shapes(Vec::new());
+    module.visit(&mut v);
+    v.0
+}

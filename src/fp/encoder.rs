@@ -1,0 +1,99 @@
+//! `MemEnc` (`algorithms.md` §3): a history encoder — `Pre(in → w)` on every token, a memory
+//! model over the sequence, the output at the **last** time step, then `Linear(core_out, w)` →
+//! ReLU.
+
+use super::nets::{Pre, PreConfig};
+use crate::Result;
+use crate::memory::{AnyMemory, AnyState, MemoryConfig, MemoryModel};
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::backend::Backend;
+use burn::tensor::{Int, Tensor};
+
+/// A history encoder; see the module docs.
+#[derive(Module, Debug)]
+pub struct MemEnc<B: Backend> {
+    pre: Pre<B>,
+    core: AnyMemory<B>,
+    out: Linear<B>,
+}
+
+/// Config of [`MemEnc`].
+#[derive(Config, Debug)]
+pub struct MemEncConfig {
+    /// Token width (observation + action widths).
+    pub d_input: usize,
+    /// Preprocessor and output width `w`; the paper: 512.
+    #[config(default = 512)]
+    pub d_model: usize,
+    /// The memory core; its input width must be `d_model`.
+    pub core: MemoryConfig,
+}
+
+impl MemEncConfig {
+    /// Builds the encoder.
+    ///
+    /// # Errors
+    /// [`crate::Error::InvalidConfig`] when the core's input width is not `d_model` or the core
+    /// cannot be built.
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Result<MemEnc<B>> {
+        if self.core.input_width() != self.d_model {
+            return Err(crate::Error::InvalidConfig(format!(
+                "memory core input width {} must equal the encoder width {}",
+                self.core.input_width(),
+                self.d_model
+            )));
+        }
+        Ok(MemEnc {
+            pre: PreConfig::new(self.d_input)
+                .with_d_output(self.d_model)
+                .init(device),
+            core: self.core.init(device)?,
+            out: LinearConfig::new(self.core.output_width(), self.d_model).init(device),
+        })
+    }
+}
+
+impl<B: Backend> MemEnc<B> {
+    /// Encodes training windows from a fresh state.
+    ///
+    /// - `x: [N, L, d_input]` tokens, oldest first;
+    /// - `first_step: [N]` the episode time step of each window's first token (`t − L + 1`,
+    ///   negative for padded tokens; only the Transformer uses it);
+    /// - returns `[N, w]`.
+    pub fn forward_window(
+        &self,
+        x: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+    ) -> Result<Tensor<B, 2>> {
+        let [n, l, _] = x.dims();
+        let tokens = self.pre.forward(x);
+        let state = self.core.init_state_at(first_step);
+        let y = self.core.forward_sequence_outputs(tokens, state)?;
+        let h = self.core.output_width();
+        let last = y.slice([0..n, l - 1..l]).reshape([n, h]);
+        Ok(relu(self.out.forward(last)))
+    }
+
+    /// The recurrent state at an episode start, for acting with [`step`](Self::step).
+    pub fn init_state(&self, batch: usize, device: &B::Device) -> AnyState<B> {
+        self.core.init_state(batch, device)
+    }
+
+    /// Advances the state by one token `x: [N, d_input]` and returns the embedding `[N, w]`.
+    pub fn step(&self, x: Tensor<B, 2>, state: AnyState<B>) -> Result<(Tensor<B, 2>, AnyState<B>)> {
+        let (y, state) = self.core.step(self.pre.forward(x), state)?;
+        Ok((relu(self.out.forward(y)), state))
+    }
+
+    /// Refreshes the core's buffers (σ-reparameterisation power iteration); once per update.
+    pub fn update_buffers(self) -> Self {
+        MemEnc {
+            pre: self.pre,
+            core: self.core.update_buffers(),
+            out: self.out,
+        }
+    }
+}

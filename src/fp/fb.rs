@@ -1,0 +1,596 @@
+//! FB with memory (FB-M), `algorithms.md` §5 — forward–backward representations whose forward
+//! map F and actor π condition on a memory of (observation, action) pairs.
+//!
+//! Networks (§5): `F_k(X, z) = FHead_k(concat(MemEnc_F(X), Pre_Fz(concat(o_last, z))))` for two
+//! heads k = 1, 2 sharing one memory; `B(g) = BNet(g)` on the single next observation (no memory);
+//! `π(Y, z) = tanh(ActorHead(concat(MemEnc_π(Y), Pre_πz(concat(o_last, z)))))`. F̄ and B̄ are
+//! Polyak targets (τ = 0.01 every update); there is no target actor.
+//!
+//! Windows (§5): the critic pairs each observation with the action taken at it,
+//! `X_t = concat(O_t, A_t)`; the actor pairs it with the previous action,
+//! `Y_{t+1} = concat(O_{t+1}, A_t)`; the next-critic input substitutes the new action last,
+//! `X'_{t+1}(a') = concat(O_{t+1}, [a_{t−L+2}, …, a_t, a'])`.
+//!
+//! One update (§5.3): sample z (§5.1), the FB loss with the target min over heads plus λ·the
+//! orthonormality loss on F ∪ B, then the actor loss `−mean min_k F_k(X'(a), z)ᵀz` on π only
+//! (F gets gradients but is not stepped), element-wise gradient clamp ±1, Polyak targets.
+//!
+//! Discrete actions (§11): no actor; `π(z) = argmax_a min_k F_k(X(a), z)ᵀz` over candidate
+//! actions substituted for the last action of the critic window; the target averages the
+//! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
+
+use super::Metrics;
+use super::codec::argmax;
+use super::encoder::{MemEnc, MemEncConfig};
+use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
+use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
+use super::polyak::polyak;
+use crate::data::TensorBatch as UpdateBatch;
+use crate::memory::MemoryConfig;
+use crate::{Error, Result};
+use burn::config::Config;
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::{AutodiffModule, Module};
+use burn::optim::adaptor::OptimizerAdaptor;
+use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::tensor::activation::softmax;
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::{Distribution, Int, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+/// Hyper-parameters of FB (defaults: the paper's Table 2 / the authors' code, `algorithms.md` §1).
+#[derive(Config, Debug)]
+pub struct FbConfig {
+    /// Encoded observation width `n_o`.
+    pub obs_dim: usize,
+    /// Encoded action width `n_a` (one-hot width for discrete actions).
+    pub action_dim: usize,
+    /// Goal width `n_g` (B's input; = `n_o` when goals are observations).
+    pub goal_dim: usize,
+    /// `Some(n)` for `n` discrete actions (no actor, §11), `None` for continuous actions.
+    pub discrete_actions: Option<usize>,
+    /// Memory core of F and π (its input width must be `d_model`).
+    pub memory: MemoryConfig,
+    /// Latent dimension d.
+    #[config(default = 50)]
+    pub d_latent: usize,
+    /// Preprocessor / encoder width.
+    #[config(default = 512)]
+    pub d_model: usize,
+    /// Hidden width of the F and actor heads.
+    #[config(default = 1024)]
+    pub d_head: usize,
+    /// Hidden width of B.
+    #[config(default = 512)]
+    pub d_backward: usize,
+    /// Adam learning rate of F ∪ B (B's coefficient is 1).
+    #[config(default = 1e-4)]
+    pub lr_fb: f64,
+    /// Adam learning rate of the actor.
+    #[config(default = 1e-4)]
+    pub lr_actor: f64,
+    /// Polyak rate of F̄, B̄.
+    #[config(default = 0.01)]
+    pub tau: f64,
+    /// Orthonormality coefficient λ.
+    #[config(default = 1.0)]
+    pub ortho_coef: f64,
+    /// Fraction of z taken from B of batch goals.
+    #[config(default = 0.5)]
+    pub z_mix_ratio: f64,
+    /// Policy smoothing σ.
+    #[config(default = 0.2)]
+    pub policy_noise: f64,
+    /// Policy smoothing clip c.
+    #[config(default = 0.3)]
+    pub noise_clip: f64,
+    /// Element-wise gradient clamp (FB-M: ±1; `None` for FB-stack, §13.1).
+    #[config(default = "Some(1.0)")]
+    pub grad_clamp: Option<f32>,
+    /// Boltzmann temperature of the discrete target (§11).
+    #[config(default = 100.0)]
+    pub boltzmann_temperature: f64,
+}
+
+/// The forward map: a shared history encoder and two heads.
+#[derive(Module, Debug)]
+pub struct ForwardNet<B: Backend> {
+    enc: MemEnc<B>,
+    pre_z: Pre<B>,
+    heads: Vec<Head<B>>,
+}
+
+impl<B: Backend> ForwardNet<B> {
+    /// `x: [N, L, n_o + n_a]` critic windows, `first_step: [N]`, `obs_last: [N, n_o]`,
+    /// `z: [N, d]` → `(F_1, F_2)`, each `[N, d]`.
+    pub fn forward(
+        &self,
+        x: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+        obs_last: Tensor<B, 2>,
+        z: Tensor<B, 2>,
+    ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
+        let e = self.enc.forward_window(x, first_step)?;
+        let c = self.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
+        let h = Tensor::cat(vec![e, c], 1);
+        Ok((self.heads[0].forward(h.clone()), self.heads[1].forward(h)))
+    }
+}
+
+/// F and B together: one optimiser steps both.
+#[derive(Module, Debug)]
+pub struct FbNets<B: Backend> {
+    /// Forward map F.
+    pub f: ForwardNet<B>,
+    /// Backward map B.
+    pub b: BNet<B>,
+}
+
+/// The actor π(Y, z).
+#[derive(Module, Debug)]
+pub struct ActorNet<B: Backend> {
+    enc: MemEnc<B>,
+    pre_z: Pre<B>,
+    head: Head<B>,
+}
+
+impl<B: Backend> ActorNet<B> {
+    /// `y: [N, L, n_o + n_a]` actor windows (pairs `(o_k, a_{k−1})`), `first_step: [N]`,
+    /// `obs_last: [N, n_o]`, `z: [N, d]` → the deterministic action `μ: [N, n_a]` in `[-1, 1]`.
+    pub fn forward(
+        &self,
+        y: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+        obs_last: Tensor<B, 2>,
+        z: Tensor<B, 2>,
+    ) -> Result<Tensor<B, 2>> {
+        let e = self.enc.forward_window(y, first_step)?;
+        let c = self.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
+        Ok(self.head.forward(Tensor::cat(vec![e, c], 1)))
+    }
+}
+
+impl FbConfig {
+    fn check(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidConfig(m));
+        if self.obs_dim == 0 || self.action_dim == 0 || self.goal_dim == 0 || self.d_latent == 0 {
+            return bad("FB widths (obs, action, goal, latent) must be ≥ 1".into());
+        }
+        if let Some(n) = self.discrete_actions
+            && n != self.action_dim
+        {
+            return bad(format!(
+                "discrete FB with {n} actions needs one-hot action width {n}, got {}",
+                self.action_dim
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.tau) || !(0.0..=1.0).contains(&self.z_mix_ratio) {
+            return bad("tau and z_mix_ratio must lie in [0, 1]".into());
+        }
+        if !(self.lr_fb > 0.0 && self.lr_actor > 0.0) {
+            return bad("learning rates must be > 0".into());
+        }
+        Ok(())
+    }
+
+    fn encoder<B: Backend>(&self, device: &B::Device) -> Result<MemEnc<B>> {
+        MemEncConfig::new(self.obs_dim + self.action_dim, self.memory.clone())
+            .with_d_model(self.d_model)
+            .init(device)
+    }
+
+    fn pre_z<B: Backend>(&self, device: &B::Device) -> Pre<B> {
+        PreConfig::new(self.obs_dim + self.d_latent)
+            .with_d_output(self.d_model)
+            .init(device)
+    }
+
+    /// Builds the networks and optimisers.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for impossible values.
+    pub fn init<B: AutodiffBackend>(&self, device: &B::Device, seed: u64) -> Result<Fb<B>> {
+        self.check()?;
+        let head = |out: usize, tanh: bool| {
+            HeadConfig::new(2 * self.d_model, out)
+                .with_d_hidden(self.d_head)
+                .with_tanh(tanh)
+                .init::<B>(device)
+        };
+        let f = ForwardNet {
+            enc: self.encoder(device)?,
+            pre_z: self.pre_z(device),
+            heads: vec![head(self.d_latent, false), head(self.d_latent, false)],
+        };
+        let b = BNetConfig::new(self.goal_dim)
+            .with_d_hidden(self.d_backward)
+            .with_d_latent(self.d_latent)
+            .init(device);
+        let nets = FbNets { f, b };
+        let actor = match self.discrete_actions {
+            Some(_) => None,
+            None => Some(ActorNet {
+                enc: self.encoder(device)?,
+                pre_z: self.pre_z(device),
+                head: head(self.action_dim, true),
+            }),
+        };
+        let adam = || {
+            let c = AdamConfig::new().with_epsilon(1e-8);
+            match self.grad_clamp {
+                Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
+                None => c,
+            }
+        };
+        Ok(Fb {
+            config: self.clone(),
+            target: nets.valid(),
+            nets,
+            opt_fb: adam().init(),
+            opt_actor: actor.as_ref().map(|_| adam().init()),
+            actor,
+            device: device.clone(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+}
+
+/// An FB agent: online F, B, π with their optimisers and the targets F̄, B̄.
+pub struct Fb<B: AutodiffBackend> {
+    config: FbConfig,
+    nets: FbNets<B>,
+    target: FbNets<B::InnerBackend>,
+    actor: Option<ActorNet<B>>,
+    opt_fb: OptimizerAdaptor<Adam, FbNets<B>, B>,
+    opt_actor: Option<OptimizerAdaptor<Adam, ActorNet<B>, B>>,
+    device: B::Device,
+    rng: ChaCha8Rng,
+}
+
+/// `concat_lastdim(O, A)`: `[N, L, n_o] ⊕ [N, L, n_a] → [N, L, n_o + n_a]`.
+pub fn pairs<B: Backend>(o: Tensor<B, 3>, a: Tensor<B, 3>) -> Tensor<B, 3> {
+    Tensor::cat(vec![o, a], 2)
+}
+
+/// The newest observation of a window: `[N, L, n_o] → [N, n_o]`.
+pub fn last<B: Backend>(o: Tensor<B, 3>) -> Tensor<B, 2> {
+    let [n, l, d] = o.dims();
+    o.slice([0..n, l - 1..l]).reshape([n, d])
+}
+
+/// `[a_{t−L+2}, …, a_t, a']`: drops the oldest action of `a: [N, L, n_a]` and appends
+/// `new: [N, n_a]`.
+pub fn shift_in<B: Backend>(a: Tensor<B, 3>, new: Tensor<B, 2>) -> Tensor<B, 3> {
+    let [n, l, d] = a.dims();
+    let new = new.reshape([n, 1, d]);
+    if l == 1 {
+        return new;
+    }
+    Tensor::cat(vec![a.slice([0..n, 1..l]), new], 1)
+}
+
+/// `Σ_k F_kᵀ z` row-wise: `[N, d] · [N, d] → [N, 1]`.
+fn q_of<B: Backend>(f: Tensor<B, 2>, z: Tensor<B, 2>) -> Tensor<B, 2> {
+    (f * z).sum_dim(1)
+}
+
+impl<B: AutodiffBackend> Fb<B> {
+    /// The configuration.
+    pub fn config(&self) -> &FbConfig {
+        &self.config
+    }
+
+    /// Samples the task vectors of an update (§5.1): uniform on the sphere of radius √d, and
+    /// with probability `z_mix_ratio` replaced by `B(g_perm(i))` of the current goals (no
+    /// gradient). Returns `[N, d]` on the inner backend.
+    fn sample_z(&mut self, goals: Tensor<B::InnerBackend, 2>) -> Tensor<B::InnerBackend, 2> {
+        let [n, _] = goals.dims();
+        let d = self.config.d_latent;
+        let dev = goals.device();
+        let gauss =
+            Tensor::<B::InnerBackend, 2>::random([n, d], Distribution::Normal(0.0, 1.0), &dev);
+        let z = sphere_normalize(gauss);
+        if self.config.z_mix_ratio <= 0.0 {
+            return z;
+        }
+        let mut perm: Vec<i64> = (0..n as i64).collect();
+        perm.shuffle(&mut self.rng);
+        let perm = Tensor::<B::InnerBackend, 1, Int>::from_data(TensorData::new(perm, [n]), &dev);
+        let b = self.nets.b.valid().forward(goals.select(0, perm));
+        let u = Tensor::<B::InnerBackend, 2>::random([n, 1], Distribution::Default, &dev);
+        let mask = u.lower_elem(self.config.z_mix_ratio).expand([n, d]);
+        z.mask_where(mask, b)
+    }
+
+    /// One learning step on an encoded batch (§5.3). Metrics stay on the device: reading them
+    /// is the caller's choice (no host sync here).
+    ///
+    /// # Errors
+    /// [`Error::Shape`] when the batch widths do not match the configuration.
+    pub fn update(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
+        let cfg = self.config.clone();
+        let [n, l, no] = batch.observations.dims();
+        let [_, _, na] = batch.actions.dims();
+        if no != cfg.obs_dim || na != cfg.action_dim || batch.next_goals.dims()[1] != cfg.goal_dim {
+            return Err(Error::Shape {
+                what: "FB update batch".into(),
+                expected: format!(
+                    "observations [N, L, {}], actions [N, L, {}], goals [N, {}]",
+                    cfg.obs_dim, cfg.action_dim, cfg.goal_dim
+                ),
+                got: format!(
+                    "observations {:?}, actions {:?}, goals {:?}",
+                    batch.observations.dims(),
+                    batch.actions.dims(),
+                    batch.next_goals.dims()
+                ),
+            });
+        }
+        let first = batch.positions.clone().sub_scalar(l as i64);
+        let first_next = batch.next_positions.clone().sub_scalar(l as i64);
+        let z_in = self.sample_z(batch.goals.clone().inner());
+        let z = Tensor::<B, 2>::from_inner(z_in.clone());
+
+        // Target M̄ (no gradient, inner backend).
+        let o_next_in = batch.next_observations.clone().inner();
+        let a_in = batch.actions.clone().inner();
+        let last_next_in = last(o_next_in.clone());
+        let first_next_in = first_next.clone().inner();
+        let target = &self.target;
+        let (f1_bar, f2_bar) = match cfg.discrete_actions {
+            None => {
+                let actor = self
+                    .actor
+                    .as_ref()
+                    .expect("continuous FB has an actor")
+                    .valid();
+                let mu = actor.forward(
+                    pairs(o_next_in.clone(), a_in.clone()),
+                    first_next_in.clone(),
+                    last_next_in.clone(),
+                    z_in.clone(),
+                )?;
+                let a_next = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
+                let x_next = pairs(o_next_in.clone(), shift_in(a_in.clone(), a_next));
+                target
+                    .f
+                    .forward(x_next, first_next_in, last_next_in, z_in.clone())?
+            }
+            Some(k) => {
+                let (f1, f2) = candidates_forward(
+                    &target.f,
+                    o_next_in.clone(),
+                    a_in.clone(),
+                    first_next_in,
+                    last_next_in,
+                    z_in.clone(),
+                    k,
+                )?;
+                // [k, N, d] each; Boltzmann weights over candidates from min_k F̄ᵀz.
+                let q = (f1.clone() * z_in.clone().unsqueeze_dim::<3>(0))
+                    .sum_dim(2)
+                    .min_pair((f2.clone() * z_in.clone().unsqueeze_dim::<3>(0)).sum_dim(2)); // [k, N, 1]
+                let p = softmax(q.div_scalar(cfg.boltzmann_temperature), 0); // [k, N, 1]
+                let avg = |f: Tensor<B::InnerBackend, 3>| {
+                    (f * p.clone()).sum_dim(0).reshape([n, cfg.d_latent])
+                };
+                (avg(f1), avg(f2))
+            }
+        };
+        let b_bar = target.b.forward(batch.next_goals.clone().inner());
+        let m_bar = f1_bar
+            .matmul(b_bar.clone().transpose())
+            .min_pair(f2_bar.matmul(b_bar.transpose()));
+        let m_bar = Tensor::<B, 2>::from_inner(m_bar);
+
+        // F/B step.
+        let x = pairs(batch.observations.clone(), batch.actions.clone());
+        let (f1, f2) = self.nets.f.forward(
+            x,
+            first.clone(),
+            last(batch.observations.clone()),
+            z.clone(),
+        )?;
+        let b = self.nets.b.forward(batch.next_goals.clone());
+        let t1 = fb_head_terms(f1, b.clone(), m_bar.clone(), batch.discounts.clone());
+        let t2 = fb_head_terms(f2, b.clone(), m_bar, batch.discounts.clone());
+        let l_fb = t1.offdiag.clone() - t1.diag.clone() + t2.offdiag.clone() - t2.diag.clone();
+        let l_ortho = ortho_loss(b);
+        let loss = l_fb.clone() + l_ortho.clone().mul_scalar(cfg.ortho_coef);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.nets);
+        self.nets = self.opt_fb.step(cfg.lr_fb, self.nets.clone(), grads);
+
+        let mut metrics = vec![
+            ("fb/loss", l_fb.inner()),
+            ("fb/offdiag", (t1.offdiag + t2.offdiag).inner()),
+            ("fb/diag", (t1.diag + t2.diag).inner()),
+            ("fb/ortho", l_ortho.inner()),
+        ];
+
+        // Actor step (continuous only), against the updated F.
+        if let (Some(actor), Some(opt)) = (self.actor.take(), self.opt_actor.as_mut()) {
+            let o_next = batch.next_observations.clone();
+            let last_next = last(o_next.clone());
+            let mu = actor.forward(
+                pairs(o_next.clone(), batch.actions.clone()),
+                first_next.clone(),
+                last_next.clone(),
+                z.clone(),
+            )?;
+            let a = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
+            let x_a = pairs(o_next, shift_in(batch.actions.clone(), a));
+            let (q1, q2) = self.nets.f.forward(x_a, first_next, last_next, z.clone())?;
+            let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
+            let l_pi = q.mean().neg();
+            let grads = GradientsParams::from_grads(l_pi.backward(), &actor);
+            self.actor = Some(opt.step(cfg.lr_actor, actor, grads));
+            metrics.push(("actor/loss", l_pi.inner()));
+        }
+
+        self.target = polyak::<B, FbNets<B>>(self.target.clone(), &self.nets, cfg.tau);
+        Ok(Metrics(metrics))
+    }
+
+    /// FB z-inference from reward-labelled goals (§8): `goals: [n, n_g]`, `rewards: [n, 1]` →
+    /// `z: [1, d]`.
+    pub fn infer_z(
+        &self,
+        goals: Tensor<B::InnerBackend, 2>,
+        rewards: Tensor<B::InnerBackend, 2>,
+    ) -> Tensor<B::InnerBackend, 2> {
+        let b = self.nets.b.valid().forward(goals);
+        fb_infer_z(b, rewards)
+    }
+
+    /// z for reaching a goal: `z = B(goal)` (already of radius √d), `goal: [1, n_g]` → `[1, d]`.
+    pub fn goal_z(&self, goal: Tensor<B::InnerBackend, 2>) -> Tensor<B::InnerBackend, 2> {
+        self.nets.b.valid().forward(goal)
+    }
+
+    /// The inference-time policy (inner backend, no autodiff).
+    pub fn policy(&self) -> FbPolicy<B::InnerBackend> {
+        FbPolicy {
+            actor: self.actor.as_ref().map(|a| a.valid()),
+            f: self.nets.f.valid(),
+            discrete_actions: self.config.discrete_actions,
+        }
+    }
+
+    /// The device the agent lives on.
+    pub fn device(&self) -> &B::Device {
+        &self.device
+    }
+}
+
+/// F of every candidate action substituted last into the critic window: returns `[k, N, d]`
+/// for each head.
+fn candidates_forward<B: Backend>(
+    f: &ForwardNet<B>,
+    o: Tensor<B, 3>,
+    a: Tensor<B, 3>,
+    first: Tensor<B, 1, Int>,
+    obs_last: Tensor<B, 2>,
+    z: Tensor<B, 2>,
+    k: usize,
+) -> Result<(Tensor<B, 3>, Tensor<B, 3>)> {
+    let [n, _, _] = o.dims();
+    let [_, d] = z.dims();
+    let dev = o.device();
+    let mut xs = Vec::with_capacity(k);
+    for c in 0..k {
+        let onehot = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![c as i64; n], [n]), &dev)
+            .one_hot::<2>(k)
+            .float();
+        xs.push(pairs(o.clone(), shift_in(a.clone(), onehot)));
+    }
+    let x = Tensor::cat(xs, 0);
+    let (f1, f2) = f.forward(
+        x,
+        first.repeat_dim(0, k),
+        obs_last.repeat_dim(0, k),
+        z.repeat_dim(0, k),
+    )?;
+    Ok((f1.reshape([k, n, d]), f2.reshape([k, n, d])))
+}
+
+/// FB's policy at inference time.
+#[derive(Debug, Clone)]
+pub struct FbPolicy<B: Backend> {
+    actor: Option<ActorNet<B>>,
+    f: ForwardNet<B>,
+    discrete_actions: Option<usize>,
+}
+
+impl<B: Backend> FbPolicy<B> {
+    /// Acts on re-conditioned windows (§9, POPGym mode).
+    ///
+    /// - `obs: [N, L, n_o]` the last L encoded observations `o_{t−L+1} … o_t` (oldest first,
+    ///   zero padding before the episode start);
+    /// - `prev_actions: [N, L, n_a]` the action taken *before* each of them, `a_{k−1}` (zero
+    ///   before the episode start);
+    /// - `first_step: [N]` the episode step of the first token (`t − L + 1`); `z: [N, d]`.
+    ///
+    /// The actor reads the pairs `(o_k, a_{k−1})`; the discrete policy scores each candidate
+    /// `a` on the critic window `[(o_{t−L+1}, a_{t−L+1}), …, (o_t, a)]`, which is
+    /// `prev_actions` shifted by one with `a` appended. Returns encoded actions `[N, n_a]`: `μ`
+    /// in `[-1, 1]` for continuous actions, one-hot for discrete ones.
+    pub fn act_window(
+        &self,
+        obs: Tensor<B, 3>,
+        prev_actions: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+        z: Tensor<B, 2>,
+    ) -> Result<Tensor<B, 2>> {
+        let obs_last = last(obs.clone());
+        match (&self.actor, self.discrete_actions) {
+            (Some(actor), _) => actor.forward(pairs(obs, prev_actions), first_step, obs_last, z),
+            (None, Some(k)) => {
+                let [n, _, _] = obs.dims();
+                let (f1, f2) = candidates_forward(
+                    &self.f,
+                    obs,
+                    prev_actions,
+                    first_step,
+                    obs_last,
+                    z.clone(),
+                    k,
+                )?;
+                let zz = z.unsqueeze_dim::<3>(0);
+                let q = (f1 * zz.clone()).sum_dim(2).min_pair((f2 * zz).sum_dim(2)); // [k, N, 1]
+                let q = q.reshape([k, n]).transpose(); // [N, k]
+                Ok(q.argmax(1).reshape([n]).one_hot::<2>(k).float())
+            }
+            (None, None) => Err(Error::InvalidConfig("FB policy without actor".into())),
+        }
+    }
+
+    /// Number of discrete actions, if discrete.
+    pub fn discrete_actions(&self) -> Option<usize> {
+        self.discrete_actions
+    }
+}
+
+/// Index of the largest entry of an encoded discrete action.
+pub fn decode_discrete(row: &[f32]) -> usize {
+    argmax(row)
+}
+
+impl<B: AutodiffBackend> Fb<B> {
+    /// Writes the networks (online F ∪ B, targets, actor) into `dir` as Burn MessagePack records,
+    /// each atomically (temporary file, then rename).
+    ///
+    /// # Errors
+    /// [`Error::Io`] when a file cannot be written.
+    pub fn save(&self, dir: &std::path::Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        super::checkpoint::save_module(self.nets.clone(), dir, "fb_nets")?;
+        super::checkpoint::save_module(self.target.clone(), dir, "fb_target")?;
+        if let Some(actor) = &self.actor {
+            super::checkpoint::save_module(actor.clone(), dir, "actor")?;
+        }
+        Ok(())
+    }
+
+    /// Loads networks written by [`save`](Self::save) into this agent (whose configuration must
+    /// match). Optimiser moments restart from zero.
+    ///
+    /// # Errors
+    /// [`Error::BadCheckpoint`] for a missing file or one from another architecture.
+    pub fn load(&mut self, dir: &std::path::Path) -> Result<()> {
+        self.nets =
+            super::checkpoint::load_module(self.nets.clone(), dir, "fb_nets", &self.device)?;
+        self.target =
+            super::checkpoint::load_module(self.target.clone(), dir, "fb_target", &self.device)?;
+        if let Some(actor) = self.actor.take() {
+            self.actor = Some(super::checkpoint::load_module(
+                actor,
+                dir,
+                "actor",
+                &self.device,
+            )?);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,232 @@
+//! Training configuration: TOML files whose defaults are the paper's (`algorithms.md` §1,
+//! Tables 2–3), and a `small` preset that trains in minutes on 2 CPU cores.
+
+use crate::data::Padding;
+use crate::memory::{
+    FrameStackConfig, GruMemoryConfig, MemoryConfig, MemoryKind, NoMemoryConfig, S4dMemoryConfig,
+    TransformerMemoryConfig,
+};
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Everything a training run needs. Unknown keys in a TOML file are an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Environment name.
+    pub env: String,
+    /// Dynamics scale K of the environment.
+    pub dynamics: f64,
+    /// Memory model of F and π: `gru`, `s4d`, `transformer`, `stack`, `none`.
+    pub memory: MemoryKind,
+    /// Seed (data collection, sampling, initialisation, evaluation).
+    pub seed: u64,
+    /// Learning steps.
+    pub steps: u64,
+    /// Evaluate (and checkpoint) every this many steps, from step 0.
+    pub eval_every: u64,
+    /// Rollouts per evaluation.
+    pub eval_rollouts: usize,
+    /// Reward-labelled states for z-inference at every evaluation.
+    pub z_labels: usize,
+    /// Log training metrics every this many steps.
+    pub log_every: u64,
+    /// Dataset directory; empty means collect one into the run directory.
+    pub dataset: Option<PathBuf>,
+    /// Episodes of random exploration to collect when `dataset` is not given.
+    pub collect_episodes: usize,
+    /// Batch size N.
+    pub batch_size: usize,
+    /// Context length L (counts the current observation).
+    pub window: usize,
+    /// Discount γ.
+    pub gamma: f32,
+    /// Padding before the episode start: `zeros` (paper) or `repeat_first` (authors' code).
+    pub padding: PaddingName,
+    /// Latent dimension d.
+    pub d_latent: usize,
+    /// Preprocessor / encoder width.
+    pub d_model: usize,
+    /// Hidden width of the heads.
+    pub d_head: usize,
+    /// Hidden width of B.
+    pub d_backward: usize,
+    /// GRU layers.
+    pub gru_layers: usize,
+    /// S4D state size N (N/2 complex modes).
+    pub s4d_state: usize,
+    /// Transformer width.
+    pub transformer_d_model: usize,
+    /// Learning rate of F ∪ B.
+    pub lr_fb: f64,
+    /// Learning rate of the actor.
+    pub lr_actor: f64,
+    /// Polyak rate.
+    pub tau: f64,
+}
+
+/// Serializable names of [`Padding`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PaddingName {
+    /// Zeros for o and a (the paper).
+    Zeros,
+    /// Repeat o_0 (the authors' code).
+    RepeatFirst,
+}
+
+impl From<PaddingName> for Padding {
+    fn from(p: PaddingName) -> Self {
+        match p {
+            PaddingName::Zeros => Padding::Zeros,
+            PaddingName::RepeatFirst => Padding::RepeatFirst,
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    /// The paper's POPGym configuration (FB-GRU, L = 64, 500k steps, eval every 20k).
+    fn default() -> Self {
+        TrainConfig {
+            env: "StatelessCartPoleHard".into(),
+            dynamics: 1.0,
+            memory: MemoryKind::Gru,
+            seed: 0,
+            steps: 500_000,
+            eval_every: 20_000,
+            eval_rollouts: 10,
+            z_labels: 10_000,
+            log_every: 1_000,
+            dataset: None,
+            collect_episodes: 5_000,
+            batch_size: 512,
+            window: 64,
+            gamma: 0.98,
+            padding: PaddingName::Zeros,
+            d_latent: 50,
+            d_model: 512,
+            d_head: 1024,
+            d_backward: 512,
+            gru_layers: 2,
+            s4d_state: 32,
+            transformer_d_model: 32,
+            lr_fb: 1e-4,
+            lr_actor: 1e-4,
+            tau: 0.01,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// A preset by name: `paper` (the default) or `small` (tiny networks, minutes on 2 CPU
+    /// cores).
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::default()),
+            "small" => Ok(TrainConfig {
+                steps: 3_000,
+                eval_every: 1_000,
+                log_every: 100,
+                collect_episodes: 500,
+                batch_size: 128,
+                window: 16,
+                d_latent: 16,
+                d_model: 64,
+                d_head: 128,
+                d_backward: 64,
+                gru_layers: 1,
+                s4d_state: 16,
+                transformer_d_model: 32,
+                lr_fb: 3e-4,
+                lr_actor: 3e-4,
+                z_labels: 5_000,
+                ..Self::default()
+            }),
+            other => Err(Error::InvalidConfig(format!(
+                "unknown preset `{other}`; presets: paper, small"
+            ))),
+        }
+    }
+
+    /// Reads a TOML file; keys not given keep the defaults of `base`.
+    pub fn from_toml_file(path: &Path, base: &TrainConfig) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml_str(&text, base)
+            .map_err(|e| Error::InvalidConfig(format!("{}: {e}", path.display())))
+    }
+
+    /// Parses TOML over `base`.
+    pub fn from_toml_str(text: &str, base: &TrainConfig) -> Result<Self> {
+        let mut merged = toml::Table::try_from(base)
+            .map_err(|e| Error::InvalidConfig(format!("serialising the base config: {e}")))?;
+        let over: toml::Table =
+            toml::from_str(text).map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        for (k, v) in over {
+            merged.insert(k, v);
+        }
+        let cfg: TrainConfig = merged
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::InvalidConfig(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks for impossible values.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(Error::InvalidConfig(m.to_string()));
+        if self.steps == 0 || self.eval_every == 0 || self.log_every == 0 {
+            return bad("steps, eval_every and log_every must be ≥ 1");
+        }
+        if self.batch_size < 2 {
+            return bad("batch_size must be ≥ 2 (the FB loss needs off-diagonal pairs)");
+        }
+        if self.window == 0 {
+            return bad("window must be ≥ 1");
+        }
+        if self.eval_rollouts == 0 || self.z_labels == 0 {
+            return bad("eval_rollouts and z_labels must be ≥ 1");
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return bad("gamma must lie in (0, 1)");
+        }
+        if !(self.lr_fb > 0.0 && self.lr_actor > 0.0) {
+            return bad("learning rates must be > 0");
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return bad("tau must lie in [0, 1]");
+        }
+        if self.d_latent == 0 || self.d_model == 0 || self.d_head == 0 || self.d_backward == 0 {
+            return bad("network widths must be ≥ 1");
+        }
+        if self.dataset.is_none() && self.collect_episodes == 0 {
+            return bad("give a dataset or collect_episodes ≥ 1");
+        }
+        Ok(())
+    }
+
+    /// The memory core for tokens of width `d_model`.
+    pub fn memory_config(&self) -> MemoryConfig {
+        let d = self.d_model;
+        match self.memory {
+            MemoryKind::Gru => MemoryConfig::Gru(
+                GruMemoryConfig::new()
+                    .with_d_input(d)
+                    .with_d_hidden(d)
+                    .with_n_layers(self.gru_layers),
+            ),
+            MemoryKind::S4d => MemoryConfig::S4d(
+                S4dMemoryConfig::new()
+                    .with_d_model(d)
+                    .with_d_state(self.s4d_state),
+            ),
+            MemoryKind::Transformer => MemoryConfig::Transformer(
+                TransformerMemoryConfig::new()
+                    .with_d_input(d)
+                    .with_d_model(self.transformer_d_model),
+            ),
+            MemoryKind::Stack => MemoryConfig::Stack(FrameStackConfig::new(d)),
+            MemoryKind::None => MemoryConfig::NoMemory(NoMemoryConfig::new(d)),
+        }
+    }
+}

@@ -1,0 +1,289 @@
+//! Foundation-policy pieces against small hand-computed cases: FB loss terms, orthonormality
+//! loss, z-inference (FB and HILP), Polyak averaging, element-wise gradient clamping, the
+//! window / action stagger between critic and actor inputs, and one FB update.
+
+use burn::backend::{Autodiff, NdArray};
+use burn::module::{AutodiffModule, Module};
+use burn::nn::LinearConfig;
+use burn::tensor::{Tensor, TensorData};
+use fpmem::data::{Dataset, EpisodeBuilder, SamplerConfig, WindowSampler};
+use fpmem::envs::{self, EnvOptions};
+use fpmem::fp::codec::IoCodec;
+use fpmem::fp::fb::{FbConfig, last, pairs, shift_in};
+use fpmem::fp::losses::{
+    diag_mean, fb_head_terms, fb_infer_z, hilp_infer_z, offdiag_mean, ortho_loss,
+};
+use fpmem::fp::polyak::polyak;
+use fpmem::memory::{GruMemoryConfig, MemoryConfig};
+
+type B = NdArray;
+type AB = Autodiff<NdArray>;
+
+fn t2(v: &[f32], shape: [usize; 2]) -> Tensor<B, 2> {
+    Tensor::from_data(TensorData::new(v.to_vec(), shape), &Default::default())
+}
+
+fn scalar(t: Tensor<B, 1>) -> f32 {
+    t.into_scalar()
+}
+
+fn vec2(t: Tensor<B, 2>) -> Vec<f32> {
+    t.into_data().into_vec().unwrap()
+}
+
+#[test]
+fn offdiag_and_diag_means() {
+    let m = t2(&[1.0, 2.0, 3.0, 4.0], [2, 2]);
+    assert_eq!(scalar(offdiag_mean(m.clone())), 2.5);
+    assert_eq!(scalar(diag_mean(m)), 2.5);
+}
+
+#[test]
+fn fb_loss_terms_by_hand() {
+    // M = F Bᵀ = [[1, 0], [0, 2]]; diff = M − γ_i M̄_ij = [[1, −0.5], [−1, 2]].
+    let f = t2(&[1.0, 0.0, 0.0, 1.0], [2, 2]);
+    let b = t2(&[1.0, 0.0, 0.0, 2.0], [2, 2]);
+    let m_bar = t2(&[0.0, 1.0, 1.0, 0.0], [2, 2]);
+    let gamma = t2(&[0.5, 1.0], [2, 1]);
+    let terms = fb_head_terms(f, b, m_bar, gamma);
+    assert!((scalar(terms.offdiag) - 0.5 * (0.25 + 1.0) / 2.0).abs() < 1e-6);
+    assert!((scalar(terms.diag) - 1.5).abs() < 1e-6);
+}
+
+#[test]
+fn ortho_loss_by_hand() {
+    // cov = B Bᵀ = [[1, 1], [1, 2]] → mean offdiag² = 1, mean diag = 1.5 → 1 − 3 = −2.
+    let b = t2(&[1.0, 0.0, 1.0, 1.0], [2, 2]);
+    assert!((scalar(ortho_loss(b)) + 2.0).abs() < 1e-6);
+}
+
+#[test]
+fn fb_z_inference_is_normalised_reward_weighted_mean() {
+    let b = t2(&[1.0, 0.0, 0.0, 1.0], [2, 2]);
+    let r = t2(&[1.0, 3.0], [2, 1]);
+    let z = vec2(fb_infer_z(b, r));
+    // mean r·B = [0.5, 1.5], scaled to norm √2.
+    let s = 2f32.sqrt() / (0.5f32 * 0.5 + 1.5 * 1.5).sqrt();
+    assert!(
+        (z[0] - 0.5 * s).abs() < 1e-6 && (z[1] - 1.5 * s).abs() < 1e-6,
+        "{z:?}"
+    );
+}
+
+#[test]
+fn hilp_z_inference_is_least_squares() {
+    // Φ = [[1,0],[0,1],[1,1]], r = [1,2,3] → z* = [1, 2] (exact fit), then radius √2.
+    let phi = t2(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], [3, 2]);
+    let r = t2(&[1.0, 2.0, 3.0], [3, 1]);
+    let z = vec2(hilp_infer_z(phi, r));
+    let s = 2f32.sqrt() / 5f32.sqrt();
+    assert!(
+        (z[0] - s).abs() < 1e-5 && (z[1] - 2.0 * s).abs() < 1e-5,
+        "{z:?}"
+    );
+}
+
+#[test]
+fn polyak_blends_and_copies() {
+    let device = Default::default();
+    let online = LinearConfig::new(3, 2).init::<AB>(&device);
+    let other = LinearConfig::new(3, 2).init::<AB>(&device).valid();
+    let w_on = online
+        .weight
+        .val()
+        .inner()
+        .into_data()
+        .into_vec::<f32>()
+        .unwrap();
+    let w_tg = other.weight.val().into_data().into_vec::<f32>().unwrap();
+    let half = polyak::<AB, _>(other.clone(), &online, 0.5);
+    let w_half = half.weight.val().into_data().into_vec::<f32>().unwrap();
+    for i in 0..w_on.len() {
+        assert!((w_half[i] - 0.5 * (w_on[i] + w_tg[i])).abs() < 1e-6);
+    }
+    let copy = polyak::<AB, _>(other.clone(), &online, 1.0);
+    assert_eq!(
+        copy.weight.val().into_data().into_vec::<f32>().unwrap(),
+        w_on
+    );
+    let keep = polyak::<AB, _>(other, &online, 0.0);
+    assert_eq!(
+        keep.weight.val().into_data().into_vec::<f32>().unwrap(),
+        w_tg
+    );
+    // Structure is preserved (same parameter count).
+    assert_eq!(copy.num_params(), online.num_params());
+}
+
+#[test]
+fn gradient_clamp_is_element_wise() {
+    use burn::grad_clipping::GradientClipping;
+    let g = t2(&[3.0, -2.0, 0.5, -0.25], [2, 2]);
+    let clipped = GradientClipping::Value(1.0).clip_gradient(g);
+    assert_eq!(vec2(clipped), vec![1.0, -1.0, 0.5, -0.25]);
+}
+
+/// A one-episode dataset whose observation at step k is [k] and action at step k (a_k, taken
+/// at o_k) is [k + 0.5] (stored at row k + 1).
+fn counting_dataset(t: usize) -> Dataset {
+    let mut b = EpisodeBuilder::new(1, &[0.0], &[0.0]);
+    for k in 1..=t {
+        b.push(&[k as f32 - 0.5], &[k as f32], 0.0, 1.0, &[k as f64])
+            .unwrap();
+    }
+    Dataset::from_episodes(vec![b.finish().unwrap()]).unwrap()
+}
+
+#[test]
+fn critic_and_actor_windows_are_staggered() {
+    let ds = counting_dataset(20);
+    let l = 3;
+    let cfg = SamplerConfig::default().with_batch_size(16).with_window(l);
+    let batch = WindowSampler::new(&ds, cfg, 3).unwrap().sample();
+    let tb = batch.to_tensors::<B>(&Default::default());
+    let x = pairs(tb.observations.clone(), tb.actions.clone()); // critic X_t: (o_k, a_k)
+    let y = pairs(tb.next_observations.clone(), tb.actions.clone()); // actor Y_{t+1}: (o_{k+1}, a_k)
+    let new = Tensor::<B, 2>::full([16, 1], 99.0, &Default::default());
+    let x_next = pairs(
+        tb.next_observations.clone(),
+        shift_in(tb.actions.clone(), new),
+    );
+    let xv: Vec<f32> = x.into_data().into_vec().unwrap();
+    let yv: Vec<f32> = y.into_data().into_vec().unwrap();
+    let xn: Vec<f32> = x_next.into_data().into_vec().unwrap();
+    for i in 0..16 {
+        let t = batch.steps[i] as f32;
+        for j in 0..l {
+            let k = t - (l - 1 - j) as f32; // step of this token in X_t
+            let at = |v: &[f32], c: usize| v[(i * l + j) * 2 + c];
+            if k >= 0.0 {
+                assert_eq!(
+                    (at(&xv, 0), at(&xv, 1)),
+                    (k, k + 0.5),
+                    "X_t pairs o_k with a_k"
+                );
+                assert_eq!(
+                    (at(&yv, 0), at(&yv, 1)),
+                    (k + 1.0, k + 0.5),
+                    "Y pairs o_(k+1) with a_k"
+                );
+            }
+            let expect_a = if j == l - 1 {
+                99.0
+            } else if k + 1.0 >= 0.0 {
+                k + 1.5
+            } else {
+                0.0
+            };
+            assert_eq!(at(&xn, 0), if k + 1.0 >= 0.0 { k + 1.0 } else { 0.0 });
+            assert_eq!(at(&xn, 1), expect_a, "X'(a') ends with the new action");
+        }
+    }
+    assert_eq!(last(tb.observations).dims(), [16, 1]);
+}
+
+fn tiny_fb(codec: &IoCodec) -> FbConfig {
+    let memory = MemoryConfig::Gru(
+        GruMemoryConfig::new()
+            .with_d_input(16)
+            .with_d_hidden(16)
+            .with_n_layers(1),
+    );
+    FbConfig::new(
+        codec.obs_width(),
+        codec.action_width(),
+        codec.obs_width(),
+        memory,
+    )
+    .with_discrete_actions(codec.discrete_actions())
+    .with_d_latent(8)
+    .with_d_model(16)
+    .with_d_head(32)
+    .with_d_backward(16)
+    .with_lr_fb(1e-3)
+    .with_lr_actor(1e-3)
+}
+
+fn random_dataset(env_name: &str, episodes: usize, tag: &str) -> (Dataset, IoCodec) {
+    let mut env = envs::make(env_name, &EnvOptions::default()).unwrap();
+    let dir = tempdir(&format!("{tag}-{env_name}"));
+    let buf = fpmem::cli::collect::collect(
+        env.as_mut(),
+        fpmem::cli::collect::CollectPolicy::Random,
+        episodes,
+        0,
+        &dir,
+    )
+    .unwrap();
+    let ds = Dataset::load(&buf).unwrap();
+    (ds, IoCodec::new(env.spec()).unwrap())
+}
+
+fn tempdir(tag: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("fpmem-test-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn fb_update_runs_for_continuous_and_discrete_actions_and_rejects_bad_batches() {
+    for env_name in ["StatelessPendulumHard", "RepeatPreviousEasy"] {
+        let (ds, codec) = random_dataset(env_name, 4, "update");
+        let device = Default::default();
+        let mut agent = tiny_fb(&codec).init::<AB>(&device, 0).unwrap();
+        let cfg = SamplerConfig::default().with_batch_size(8).with_window(4);
+        let mut sampler = WindowSampler::new(&ds, cfg, 0).unwrap();
+        let batch = codec
+            .encode_batch(&sampler.sample())
+            .into_tensors::<AB>(&device);
+        let metrics = agent.update(&batch).unwrap().values();
+        let names: Vec<&str> = metrics.iter().map(|m| m.0).collect();
+        assert!(
+            names.contains(&"fb/loss") && names.contains(&"fb/ortho"),
+            "{names:?}"
+        );
+        assert_eq!(names.contains(&"actor/loss"), env_name.contains("Pendulum"));
+        assert!(metrics.iter().all(|m| m.1.is_finite()));
+        // A batch of raw (unencoded) RepeatPrevious actions has the wrong width.
+        if env_name.starts_with("Repeat") {
+            let raw = sampler.sample().into_tensors::<AB>(&device);
+            assert!(matches!(
+                agent.update(&raw),
+                Err(fpmem::Error::Shape { .. })
+            ));
+        }
+    }
+}
+
+#[test]
+fn checkpoints_round_trip_and_reject_other_architectures() {
+    let (ds, codec) = random_dataset("StatelessPendulumHard", 2, "ckpt-data");
+    let device = Default::default();
+    let agent = tiny_fb(&codec).init::<AB>(&device, 1).unwrap();
+    let dir = tempdir("ckpt");
+    agent.save(&dir).unwrap();
+    let mut again = tiny_fb(&codec).init::<AB>(&device, 2).unwrap();
+    again.load(&dir).unwrap();
+    let (g, r) = fpmem::eval::zero_shot::labelled_goals(&ds, &codec, 64, 0).unwrap();
+    let g: Tensor<B, 2> = Tensor::from_data(TensorData::new(g, [64, codec.obs_width()]), &device);
+    let r: Tensor<B, 2> = Tensor::from_data(TensorData::new(r, [64, 1]), &device);
+    assert_eq!(
+        vec2(agent.infer_z(g.clone(), r.clone())),
+        vec2(again.infer_z(g, r)),
+        "loaded agent computes the same z"
+    );
+    // No temporary files are left behind.
+    assert!(
+        std::fs::read_dir(&dir).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with('.'))
+    );
+    let mut bigger = tiny_fb(&codec)
+        .with_d_latent(9)
+        .init::<AB>(&device, 0)
+        .unwrap();
+    let err = bigger.load(&dir).unwrap_err();
+    assert!(matches!(err, fpmem::Error::BadCheckpoint { .. }), "{err}");
+}
