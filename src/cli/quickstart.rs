@@ -1,9 +1,10 @@
 //! `fpmem quickstart`: the README's main job — a short end-to-end run on CPU on the embedded
 //! default task (StatelessCartPoleHard).
 //!
-//! Until the foundation policies land it collects a random-policy dataset, prints what it
-//! holds, samples one training batch of history windows, and measures the random-policy MMER
-//! floor under the paper's protocol — the number a trained policy must beat.
+//! It collects a random-policy dataset, prints what it holds, samples one training batch of
+//! history windows, measures the random-policy MMER floor under the paper's protocol, then
+//! pre-trains a tiny FB-GRU on the dataset without rewards (the `tiny` preset) and prints its
+//! zero-shot score next to the random-policy floor of the same protocol.
 
 use super::{CliResult, collect};
 use crate::data::{Dataset, DatasetInfo, SamplerConfig, WindowSampler};
@@ -91,8 +92,23 @@ pub fn run(args: QuickstartArgs) -> CliResult {
              the paper's FB-GRU reaches 0.983"
         );
     }
+    let mut cfg = crate::train::TrainConfig::preset("tiny")?;
+    cfg.env = spec.name.clone();
+    cfg.seed = args.seed;
+    cfg.dataset = Some(dir.clone());
     println!(
-        "\nnext: `fpmem env check`, `fpmem dataset info {}`, `fpmem env list`",
+        "\n4. pre-training FB-GRU without rewards for {} steps (batch {}, L {}), zero-shot \
+         evaluation every {} steps ({} rollouts, z from {} labelled states)…",
+        cfg.steps, cfg.batch_size, cfg.window, cfg.eval_every, cfg.eval_rollouts, cfg.z_labels
+    );
+    let summary = super::train::train_on(
+        &cfg,
+        &args.out.join("fb-gru"),
+        super::backend::BackendKind::Ndarray,
+    )?;
+    super::train::report(&cfg, &summary)?;
+    println!(
+        "\nnext: `fpmem train --preset small`, `fpmem env check`, `fpmem dataset info {}`, `fpmem env list`",
         dir.display()
     );
     Ok(0)

@@ -119,8 +119,8 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// A preset by name: `paper` (the default) or `small` (tiny networks, minutes on 2 CPU
-    /// cores).
+    /// A preset by name: `paper` (the default), `small` (small networks, minutes on 2 CPU
+    /// cores) or `tiny` (seconds on 2 CPU cores: the quickstart and the learning test).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "paper" => Ok(Self::default()),
@@ -143,8 +143,25 @@ impl TrainConfig {
                 z_labels: 5_000,
                 ..Self::default()
             }),
+            "tiny" => Ok(TrainConfig {
+                steps: 400,
+                eval_every: 200,
+                log_every: 50,
+                collect_episodes: 300,
+                batch_size: 64,
+                window: 8,
+                d_latent: 16,
+                d_model: 32,
+                d_head: 64,
+                d_backward: 32,
+                gru_layers: 1,
+                lr_fb: 5e-4,
+                lr_actor: 5e-4,
+                z_labels: 2_000,
+                ..Self::default()
+            }),
             other => Err(Error::InvalidConfig(format!(
-                "unknown preset `{other}`; presets: paper, small"
+                "unknown preset `{other}`; presets: paper, small, tiny"
             ))),
         }
     }
