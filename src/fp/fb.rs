@@ -344,7 +344,7 @@ impl<B: AutodiffBackend> Fb<B> {
                 let actor = self
                     .actor
                     .as_ref()
-                    .expect("continuous FB has an actor")
+                    .ok_or_else(|| Error::InvalidConfig("continuous FB without an actor".into()))?
                     .valid();
                 let mu = actor.forward(
                     pairs(o_next_in.clone(), a_in.clone()),

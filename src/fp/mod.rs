@@ -10,8 +10,8 @@ pub mod losses;
 pub mod nets;
 pub mod polyak;
 
-use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
+use burn::tensor::{ElementConversion, Tensor};
 
 /// Named scalar metrics of one update, still on the device (reading them syncs; do it only
 /// when logging).
@@ -30,5 +30,3 @@ impl<B: Backend> Metrics<B> {
             .collect()
     }
 }
-
-use burn::tensor::ElementConversion;
