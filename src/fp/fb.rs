@@ -112,11 +112,24 @@ impl<B: Backend> ForwardNet<B> {
         obs_last: Tensor<B, 2>,
         z: Tensor<B, 2>,
     ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
-        let e = self.enc.forward_window(x, first_step)?;
-        let c = self.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
-        let h = Tensor::cat(vec![e, c], 1);
+        let h = history_and_task(&self.enc, &self.pre_z, x, first_step, obs_last, z)?;
         Ok((self.heads[0].forward(h.clone()), self.heads[1].forward(h)))
     }
+}
+
+/// The input both F and π give their heads (§5): `concat(MemEnc(window), Pre_z(concat(o_last,
+/// z)))`, `[N, 2w]` — the memory never sees z, the z-branch sees only the newest observation.
+fn history_and_task<B: Backend>(
+    enc: &MemEnc<B>,
+    pre_z: &Pre<B>,
+    window: Tensor<B, 3>,
+    first_step: Tensor<B, 1, Int>,
+    obs_last: Tensor<B, 2>,
+    z: Tensor<B, 2>,
+) -> Result<Tensor<B, 2>> {
+    let e = enc.forward_window(window, first_step)?;
+    let c = pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
+    Ok(Tensor::cat(vec![e, c], 1))
 }
 
 /// F and B together: one optimiser steps both.
@@ -146,9 +159,8 @@ impl<B: Backend> ActorNet<B> {
         obs_last: Tensor<B, 2>,
         z: Tensor<B, 2>,
     ) -> Result<Tensor<B, 2>> {
-        let e = self.enc.forward_window(y, first_step)?;
-        let c = self.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
-        Ok(self.head.forward(Tensor::cat(vec![e, c], 1)))
+        let h = history_and_task(&self.enc, &self.pre_z, y, first_step, obs_last, z)?;
+        Ok(self.head.forward(h))
     }
 }
 
