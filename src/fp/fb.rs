@@ -20,7 +20,6 @@
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
 
 use super::Metrics;
-use super::codec::argmax;
 use super::encoder::{MemEnc, MemEncConfig};
 use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
@@ -562,11 +561,6 @@ impl<B: Backend> FbPolicy<B> {
     pub fn discrete_actions(&self) -> Option<usize> {
         self.discrete_actions
     }
-}
-
-/// Index of the largest entry of an encoded discrete action.
-pub fn decode_discrete(row: &[f32]) -> usize {
-    argmax(row)
 }
 
 impl<B: AutodiffBackend> Fb<B> {
