@@ -9,6 +9,7 @@ use burn::tensor::{Tensor, TensorData};
 use fpmem::data::{Dataset, EpisodeBuilder, SamplerConfig, WindowSampler};
 use fpmem::envs::{self, EnvOptions};
 use fpmem::fp::codec::IoCodec;
+use fpmem::fp::{Agent, FoundationPolicy};
 use fpmem::fp::fb::{FbConfig, last, pairs, shift_in};
 use fpmem::fp::losses::{
     diag_mean, fb_head_terms, fb_infer_z, hilp_infer_z, offdiag_mean, ortho_loss,
@@ -268,8 +269,8 @@ fn checkpoints_round_trip_and_reject_other_architectures() {
     let g: Tensor<B, 2> = Tensor::from_data(TensorData::new(g, [64, codec.obs_width()]), &device);
     let r: Tensor<B, 2> = Tensor::from_data(TensorData::new(r, [64, 1]), &device);
     assert_eq!(
-        vec2(agent.infer_z(g.clone(), r.clone())),
-        vec2(again.infer_z(g, r)),
+        vec2(agent.infer_z(g.clone(), r.clone()).unwrap()),
+        vec2(again.infer_z(g, r).unwrap()),
         "loaded agent computes the same z"
     );
     // No temporary files are left behind.

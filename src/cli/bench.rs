@@ -5,6 +5,7 @@
 use super::CliResult;
 use super::backend::BackendKind;
 use crate::data::TensorBatch;
+use crate::fp::Agent;
 use crate::fp::fb::FbConfig;
 use crate::memory::{
     FrameStackConfig, GruMemoryConfig, MemoryConfig, MemoryKind, NoMemoryConfig, S4dMemoryConfig,
@@ -26,7 +27,7 @@ pub enum BenchCommand {
 /// Arguments of `fpmem bench update`.
 #[derive(Debug, Args)]
 pub struct UpdateArgs {
-    /// Agent: fb-gru, fb-s4d, fb-transformer, fb-none.
+    /// Agent: fb-gru, fb-s4d, fb-transformer, fb-stack, fb-none.
     #[arg(long, default_value = "fb-gru")]
     pub agent: String,
     /// Shape preset: `paper` (batch 512, obs 15, act 6, d 50, width 512, heads 1024) or `small`.
@@ -129,11 +130,11 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         "fb-gru" => MemoryKind::Gru,
         "fb-s4d" => MemoryKind::S4d,
         "fb-transformer" => MemoryKind::Transformer,
+        "fb-stack" => MemoryKind::Stack,
         "fb-none" => MemoryKind::None,
         other => {
             return Err(format!(
-                "unknown agent `{other}`; this build times fb-gru, fb-s4d, fb-transformer, fb-none \
-                 (fb-stack, hilp-stack and td3-gru are not implemented yet)"
+                "unknown agent `{other}`; this build times fb-gru, fb-s4d, fb-transformer, fb-stack, fb-none"
             )
             .into());
         }

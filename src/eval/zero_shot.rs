@@ -1,14 +1,16 @@
 //! Zero-shot evaluation (`algorithms.md` §8, §9, §12): infer z from reward-labelled dataset
 //! states, then roll out the policy with no further training.
 //!
-//! Rollouts use POPGym's re-conditioning mode (§9): at step t the policy re-encodes the window of
-//! the last L observations (zero padding before the episode start) with the action taken before
-//! each, from a fresh memory state. Several rollouts run in lockstep as one batch.
+//! Rollouts use one of the two evaluation-time memory modes of §9 ([`MemoryMode`]):
+//! re-conditioning (POPGym; at step t the policy re-encodes the window of the last L
+//! observations, zero padding before the episode start, with the action taken before each, from
+//! a fresh memory state) or a memory state carried through the whole episode (ExORL). Several
+//! rollouts run in lockstep as one batch.
 
 use crate::data::Dataset;
 use crate::envs::{ActionSpace, ContextualEnv};
 use crate::fp::codec::{IoCodec, argmax};
-use crate::fp::fb::FbPolicy;
+use crate::fp::Policy;
 use crate::{Error, Result};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Int, Tensor, TensorData};
@@ -91,23 +93,43 @@ impl History {
     }
 }
 
-/// Returns of `envs.len()` zero-shot rollouts of an FB policy with task vector `z: [1, d]`,
-/// env `i` reset with `seeds[i]`, re-conditioning on windows of length `window`.
-pub fn rollout_fb<B: Backend>(
-    policy: &FbPolicy<B>,
+/// How the policy's memory is used during a rollout (`algorithms.md` §9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MemoryMode {
+    /// Re-encode the last `window` steps from a fresh state at every step (POPGym).
+    Recondition {
+        /// Context length L.
+        window: usize,
+    },
+    /// Carry the memory state through the whole episode (ExORL).
+    Carried,
+}
+
+/// Returns of `envs.len()` zero-shot rollouts of `policy` with task vector `z: [1, d]` (`None`
+/// for single-task agents), env `i` reset with `seeds[i]`, deterministic actions.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] for no environments, a seed count that does not match, or a window
+/// of 0; errors of the policy and the environments.
+pub fn rollout<B: Backend, P: Policy<B>>(
+    policy: &P,
     codec: &IoCodec,
     envs: &mut [Box<dyn ContextualEnv>],
     seeds: &[Option<u64>],
-    z: Tensor<B, 2>,
-    window: usize,
+    z: Option<Tensor<B, 2>>,
+    mode: MemoryMode,
+    device: &B::Device,
 ) -> Result<Vec<f64>> {
     let n = envs.len();
+    let window = match mode {
+        MemoryMode::Recondition { window } => window,
+        MemoryMode::Carried => 1,
+    };
     if n == 0 || seeds.len() != n || window == 0 {
         return Err(Error::InvalidConfig(
             "rollout needs ≥ 1 environment, one seed per environment and a window ≥ 1".into(),
         ));
     }
-    let device = z.device();
     let (ow, aw) = (codec.obs_width(), codec.action_width());
     let discrete = matches!(envs[0].spec().action_space, ActionSpace::Discrete(_));
     let mut hist: Vec<History> = (0..n).map(|_| History::new(window, ow, aw)).collect();
@@ -121,7 +143,8 @@ pub fn rollout_fb<B: Backend>(
         codec.encode_obs_into(&obs, &mut enc);
         hist[i].push(&enc, &zero_action);
     }
-    let zb = z.repeat_dim(0, n);
+    let zb = z.map(|z| z.repeat_dim(0, n));
+    let mut state = policy.init_state(n, device);
     while running.iter().any(|&r| r) {
         let mut obs = Vec::with_capacity(n * window * ow);
         let mut prev = Vec::with_capacity(n * window * aw);
@@ -131,10 +154,22 @@ pub fn rollout_fb<B: Backend>(
             prev.extend_from_slice(&h.prev);
             first.push(h.first_step());
         }
-        let obs = Tensor::<B, 3>::from_data(TensorData::new(obs, [n, window, ow]), &device);
-        let prev = Tensor::<B, 3>::from_data(TensorData::new(prev, [n, window, aw]), &device);
-        let first = Tensor::<B, 1, Int>::from_data(TensorData::new(first, [n]), &device);
-        let acts = policy.act_window(obs, prev, first, zb.clone())?;
+        let acts = match mode {
+            MemoryMode::Recondition { .. } => {
+                let obs = Tensor::<B, 3>::from_data(TensorData::new(obs, [n, window, ow]), device);
+                let prev =
+                    Tensor::<B, 3>::from_data(TensorData::new(prev, [n, window, aw]), device);
+                let first = Tensor::<B, 1, Int>::from_data(TensorData::new(first, [n]), device);
+                policy.act_window(obs, prev, first, zb.clone())?
+            }
+            MemoryMode::Carried => {
+                let obs = Tensor::<B, 2>::from_data(TensorData::new(obs, [n, ow]), device);
+                let prev = Tensor::<B, 2>::from_data(TensorData::new(prev, [n, aw]), device);
+                let (a, s) = policy.act_step(obs, prev, zb.clone(), state)?;
+                state = s;
+                a
+            }
+        };
         let acts: Vec<f32> = acts
             .into_data()
             .convert::<f32>()

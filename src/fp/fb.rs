@@ -19,13 +19,13 @@
 //! actions substituted for the last action of the critic window; the target averages the
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
 
-use super::Metrics;
+use super::{Agent, FoundationPolicy, Metrics, Policy};
 use super::encoder::{MemEnc, MemEncConfig};
 use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
 use crate::data::TensorBatch as UpdateBatch;
-use crate::memory::MemoryConfig;
+use crate::memory::{AnyState, MemoryConfig};
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::grad_clipping::GradientClippingConfig;
@@ -315,12 +315,8 @@ impl<B: AutodiffBackend> Fb<B> {
         z.mask_where(mask, b)
     }
 
-    /// One learning step on an encoded batch (§5.3). Metrics stay on the device: reading them
-    /// is the caller's choice (no host sync here).
-    ///
-    /// # Errors
-    /// [`Error::Shape`] when the batch widths do not match the configuration.
-    pub fn update(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
+    /// One learning step on an encoded batch (§5.3); see [`Agent::update`].
+    fn update_step(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
         let cfg = self.config.clone();
         let [n, l, no] = batch.observations.dims();
         let [_, _, na] = batch.actions.dims();
@@ -444,24 +440,33 @@ impl<B: AutodiffBackend> Fb<B> {
         Ok(Metrics(metrics))
     }
 
-    /// FB z-inference from reward-labelled goals (§8): `goals: [n, n_g]`, `rewards: [n, 1]` →
-    /// `z: [1, d]`.
-    pub fn infer_z(
-        &self,
-        goals: Tensor<B::InnerBackend, 2>,
-        rewards: Tensor<B::InnerBackend, 2>,
-    ) -> Tensor<B::InnerBackend, 2> {
-        let b = self.nets.b.valid().forward(goals);
-        fb_infer_z(b, rewards)
+    fn check_goals(&self, goals: &Tensor<B::InnerBackend, 2>, what: &str) -> Result<()> {
+        let [_, g] = goals.dims();
+        if g != self.config.goal_dim {
+            return Err(Error::Shape {
+                what: what.into(),
+                expected: format!("[n, {}]", self.config.goal_dim),
+                got: format!("{:?}", goals.dims()),
+            });
+        }
+        Ok(())
     }
 
-    /// z for reaching a goal: `z = B(goal)` (already of radius √d), `goal: [1, n_g]` → `[1, d]`.
-    pub fn goal_z(&self, goal: Tensor<B::InnerBackend, 2>) -> Tensor<B::InnerBackend, 2> {
-        self.nets.b.valid().forward(goal)
+}
+
+impl<B: AutodiffBackend> Agent<B> for Fb<B> {
+    type Policy = FbPolicy<B::InnerBackend>;
+
+    fn main_loss(&self) -> &'static str {
+        "fb/loss"
+    }
+
+    fn update(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
+        self.update_step(batch)
     }
 
     /// The inference-time policy (inner backend, no autodiff).
-    pub fn policy(&self) -> FbPolicy<B::InnerBackend> {
+    fn policy(&self) -> FbPolicy<B::InnerBackend> {
         FbPolicy {
             actor: self.actor.as_ref().map(|a| a.valid()),
             f: self.nets.f.valid(),
@@ -469,9 +474,58 @@ impl<B: AutodiffBackend> Fb<B> {
         }
     }
 
-    /// The device the agent lives on.
-    pub fn device(&self) -> &B::Device {
+    fn task_z(
+        &self,
+        goals: Tensor<B::InnerBackend, 2>,
+        rewards: Tensor<B::InnerBackend, 2>,
+    ) -> Result<Option<Tensor<B::InnerBackend, 2>>> {
+        self.infer_z(goals, rewards).map(Some)
+    }
+
+    fn save(&self, dir: &std::path::Path) -> Result<()> {
+        self.save_nets(dir)
+    }
+
+    fn load(&mut self, dir: &std::path::Path) -> Result<()> {
+        self.load_nets(dir)
+    }
+
+    fn device(&self) -> &B::Device {
         &self.device
+    }
+}
+
+impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
+    fn latent_dim(&self) -> usize {
+        self.config.d_latent
+    }
+
+    /// FB z-inference from reward-labelled goals (§8): `z = √d·normalise(mean_i r_i·B(g_i))`.
+    fn infer_z(
+        &self,
+        goals: Tensor<B::InnerBackend, 2>,
+        rewards: Tensor<B::InnerBackend, 2>,
+    ) -> Result<Tensor<B::InnerBackend, 2>> {
+        self.check_goals(&goals, "FB z-inference goals")?;
+        if rewards.dims() != [goals.dims()[0], 1] {
+            return Err(Error::Shape {
+                what: "FB z-inference rewards".into(),
+                expected: format!("[{}, 1]", goals.dims()[0]),
+                got: format!("{:?}", rewards.dims()),
+            });
+        }
+        let b = self.nets.b.valid().forward(goals);
+        Ok(fb_infer_z(b, rewards))
+    }
+
+    /// z for reaching a goal: `z = B(goal)` (already of radius √d); `current` is not used.
+    fn goal_z(
+        &self,
+        goal: Tensor<B::InnerBackend, 2>,
+        _current: Tensor<B::InnerBackend, 2>,
+    ) -> Result<Tensor<B::InnerBackend, 2>> {
+        self.check_goals(&goal, "FB goal")?;
+        Ok(self.nets.b.valid().forward(goal))
     }
 }
 
@@ -515,25 +569,31 @@ pub struct FbPolicy<B: Backend> {
 }
 
 impl<B: Backend> FbPolicy<B> {
-    /// Acts on re-conditioned windows (§9, POPGym mode).
-    ///
-    /// - `obs: [N, L, n_o]` the last L encoded observations `o_{t−L+1} … o_t` (oldest first,
-    ///   zero padding before the episode start);
-    /// - `prev_actions: [N, L, n_a]` the action taken *before* each of them, `a_{k−1}` (zero
-    ///   before the episode start);
-    /// - `first_step: [N]` the episode step of the first token (`t − L + 1`); `z: [N, d]`.
-    ///
+    /// Number of discrete actions, if discrete.
+    pub fn discrete_actions(&self) -> Option<usize> {
+        self.discrete_actions
+    }
+}
+
+fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
+    z.ok_or_else(|| Error::InvalidConfig("a foundation policy acts on a task vector z".into()))
+}
+
+impl<B: Backend> Policy<B> for FbPolicy<B> {
+    /// The actor memory's state (continuous actions); `None` for the discrete FB.
+    type State = Option<AnyState<B>>;
+
     /// The actor reads the pairs `(o_k, a_{k−1})`; the discrete policy scores each candidate
-    /// `a` on the critic window `[(o_{t−L+1}, a_{t−L+1}), …, (o_t, a)]`, which is
-    /// `prev_actions` shifted by one with `a` appended. Returns encoded actions `[N, n_a]`: `μ`
-    /// in `[-1, 1]` for continuous actions, one-hot for discrete ones.
-    pub fn act_window(
+    /// `a` on the critic window `[(o_{t−L+1}, a_{t−L+1}), …, (o_t, a)]` — `prev_actions`
+    /// shifted by one with `a` appended — and returns the one-hot argmax of `min_k F_k(·, a)ᵀz`.
+    fn act_window(
         &self,
         obs: Tensor<B, 3>,
         prev_actions: Tensor<B, 3>,
         first_step: Tensor<B, 1, Int>,
-        z: Tensor<B, 2>,
+        z: Option<Tensor<B, 2>>,
     ) -> Result<Tensor<B, 2>> {
+        let z = need_z(z)?;
         let obs_last = last(obs.clone());
         match (&self.actor, self.discrete_actions) {
             (Some(actor), _) => actor.forward(pairs(obs, prev_actions), first_step, obs_last, z),
@@ -557,19 +617,39 @@ impl<B: Backend> FbPolicy<B> {
         }
     }
 
-    /// Number of discrete actions, if discrete.
-    pub fn discrete_actions(&self) -> Option<usize> {
-        self.discrete_actions
+    fn init_state(&self, n: usize, device: &B::Device) -> Self::State {
+        self.actor.as_ref().map(|a| a.enc.init_state(n, device))
+    }
+
+    fn act_step(
+        &self,
+        obs: Tensor<B, 2>,
+        prev_action: Tensor<B, 2>,
+        z: Option<Tensor<B, 2>>,
+        state: Self::State,
+    ) -> Result<(Tensor<B, 2>, Self::State)> {
+        let z = need_z(z)?;
+        match (&self.actor, state) {
+            (Some(actor), Some(state)) => {
+                let (e, state) = actor
+                    .enc
+                    .step(Tensor::cat(vec![obs.clone(), prev_action], 1), state)?;
+                let c = actor.pre_z.forward(Tensor::cat(vec![obs, z], 1));
+                Ok((actor.head.forward(Tensor::cat(vec![e, c], 1)), Some(state)))
+            }
+            _ => Err(Error::InvalidConfig(
+                "the discrete FB scores candidate actions on critic windows: act with \
+                 act_window (re-conditioning, §9)"
+                    .into(),
+            )),
+        }
     }
 }
 
 impl<B: AutodiffBackend> Fb<B> {
     /// Writes the networks (online F ∪ B, targets, actor) into `dir` as Burn MessagePack records,
     /// each atomically (temporary file, then rename).
-    ///
-    /// # Errors
-    /// [`Error::Io`] when a file cannot be written.
-    pub fn save(&self, dir: &std::path::Path) -> Result<()> {
+    fn save_nets(&self, dir: &std::path::Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         super::checkpoint::save_module(self.nets.clone(), dir, "fb_nets")?;
         super::checkpoint::save_module(self.target.clone(), dir, "fb_target")?;
@@ -579,12 +659,9 @@ impl<B: AutodiffBackend> Fb<B> {
         Ok(())
     }
 
-    /// Loads networks written by [`save`](Self::save) into this agent (whose configuration must
+    /// Loads networks written by `save_nets` into this agent (whose configuration must
     /// match). Optimiser moments restart from zero.
-    ///
-    /// # Errors
-    /// [`Error::BadCheckpoint`] for a missing file or one from another architecture.
-    pub fn load(&mut self, dir: &std::path::Path) -> Result<()> {
+    fn load_nets(&mut self, dir: &std::path::Path) -> Result<()> {
         self.nets =
             super::checkpoint::load_module(self.nets.clone(), dir, "fb_nets", &self.device)?;
         self.target =

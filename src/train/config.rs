@@ -14,6 +14,10 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// Agent: `fb`, `hilp` (foundation policies) or `td3` (the supervised TD3 baseline, trained
+    /// on the dataset's stored rewards). With `memory = "stack"` FB and HILP are the paper's
+    /// FB-stack / HILP-stack baselines; with `memory = "gru"` TD3 is TD3-GRU.
+    pub agent: AgentKind,
     /// Environment name.
     pub env: String,
     /// Dynamics scale K of the environment.
@@ -66,6 +70,44 @@ pub struct TrainConfig {
     pub tau: f64,
 }
 
+/// Which agent a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// Forward–backward representations (`algorithms.md` §5, §6).
+    #[default]
+    Fb,
+    /// Hilbert successor features (§7).
+    Hilp,
+    /// Offline TD3 on one task's rewards (§10).
+    Td3,
+}
+
+impl AgentKind {
+    /// Lower-case name: `fb`, `hilp`, `td3`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Fb => "fb",
+            AgentKind::Hilp => "hilp",
+            AgentKind::Td3 => "td3",
+        }
+    }
+}
+
+impl std::str::FromStr for AgentKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "fb" => Ok(AgentKind::Fb),
+            "hilp" => Ok(AgentKind::Hilp),
+            "td3" => Ok(AgentKind::Td3),
+            other => Err(Error::InvalidConfig(format!(
+                "unknown agent `{other}`; agents: fb, hilp, td3"
+            ))),
+        }
+    }
+}
+
 /// Serializable names of [`Padding`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -89,6 +131,7 @@ impl Default for TrainConfig {
     /// The paper's POPGym configuration (FB-GRU, L = 64, 500k steps, eval every 20k).
     fn default() -> Self {
         TrainConfig {
+            agent: AgentKind::Fb,
             env: "StatelessCartPoleHard".into(),
             dynamics: 1.0,
             memory: MemoryKind::Gru,
@@ -220,6 +263,11 @@ impl TrainConfig {
             return bad("give a dataset or collect_episodes ≥ 1");
         }
         Ok(())
+    }
+
+    /// The method's name in the paper's style: `fb-gru`, `fb-stack`, `hilp-stack`, `td3-gru`, …
+    pub fn method_name(&self) -> String {
+        format!("{}-{}", self.agent.name(), self.memory.name())
     }
 
     /// The memory core for tokens of width `d_model`.

@@ -9,12 +9,13 @@
 
 pub mod config;
 
-pub use config::{PaddingName, TrainConfig};
+pub use config::{AgentKind, PaddingName, TrainConfig};
 
 use crate::cli::progress;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
-use crate::eval::zero_shot::{labelled_goals, rollout_fb};
+use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
+use crate::fp::{Agent, FoundationPolicy};
 use crate::eval::{iqm, mean};
 use crate::fp::codec::IoCodec;
 use crate::fp::fb::{Fb, FbConfig};
@@ -138,7 +139,7 @@ pub fn evaluate<B: AutodiffBackend>(
     let n = rewards.len();
     let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
-    let z = agent.infer_z(goals, rewards);
+    let z = agent.infer_z(goals, rewards)?;
     let options = EnvOptions::default().with_dynamics(cfg.dynamics);
     let mut envs = (0..cfg.eval_rollouts)
         .map(|_| envs::make(&cfg.env, &options))
@@ -146,7 +147,15 @@ pub fn evaluate<B: AutodiffBackend>(
     let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
         .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
         .collect();
-    rollout_fb(&agent.policy(), codec, &mut envs, &seeds, z, cfg.window)
+    rollout(
+        &agent.policy(),
+        codec,
+        &mut envs,
+        &seeds,
+        Some(z),
+        MemoryMode::Recondition { window: cfg.window },
+        &device,
+    )
 }
 
 /// Runs training into `dir` on `device`. Deterministic given `cfg.seed` on ndarray.
