@@ -16,7 +16,7 @@ fn tiny_fb_gru_learns_and_beats_the_random_policy() {
     let _ = std::fs::remove_dir_all(&dir);
     let summary = train::run::<Autodiff<NdArray>>(&cfg, &dir, &Default::default()).unwrap();
 
-    let (first, last) = summary.fb_loss_first_last;
+    let (first, last) = summary.loss_first_last;
     assert!(last < first, "FB loss should fall: {first} → {last}");
     let mut env = envs::make(&cfg.env, &EnvOptions::default()).unwrap();
     let floor = random_policy_mmer(

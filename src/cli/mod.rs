@@ -5,6 +5,8 @@ pub mod bench;
 pub mod collect;
 pub mod dataset;
 pub mod env;
+pub mod eval;
+pub mod experiment;
 pub mod progress;
 pub mod quickstart;
 pub mod selftest;
@@ -37,6 +39,11 @@ pub enum Command {
     Bench(bench::BenchCommand),
     /// Pre-train a foundation policy offline and evaluate it zero-shot.
     Train(train::TrainArgs),
+    /// Experiments: every method × environment × seed, resumable.
+    #[command(subcommand)]
+    Experiment(experiment::ExperimentCommand),
+    /// Evaluate a run's checkpoint zero-shot (more rollouts, other dynamics or memory mode).
+    Eval(eval::EvalArgs),
     /// The README's main job: a short end-to-end run on CPU on the default task.
     Quickstart(quickstart::QuickstartArgs),
     /// Run the memory models' conformance checks (step ≡ sequence, causality, gradients, …)
@@ -57,6 +64,8 @@ pub fn main() -> i32 {
         Command::Quickstart(args) => quickstart::run(args),
         Command::Selftest(args) => selftest::run(args),
         Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Experiment(cmd) => experiment::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
     };
     match result {

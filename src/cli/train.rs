@@ -1,11 +1,12 @@
-//! `fpmem train`: pre-train a foundation policy offline and evaluate it zero-shot.
+//! `fpmem train`: pre-train a foundation policy (or the TD3 baseline) offline and evaluate it
+//! zero-shot; `--resume` continues an interrupted run.
 
 use super::CliResult;
 use super::backend::BackendKind;
 use crate::envs::{self, EnvOptions};
 use crate::eval::{CheckpointScore, random_policy_mmer};
 use crate::memory::MemoryKind;
-use crate::train::{self, RunSummary, TrainConfig};
+use crate::train::{self, AgentKind, RunSummary, TrainConfig};
 use burn::backend::Autodiff;
 use clap::Args;
 use std::path::PathBuf;
@@ -16,9 +17,12 @@ pub struct TrainArgs {
     /// TOML configuration (keys as in `TrainConfig`; unknown keys are an error).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Preset the configuration starts from: `paper` or `small`.
+    /// Preset the configuration starts from: `paper`, `small` or `tiny`.
     #[arg(long, default_value = "paper")]
     pub preset: String,
+    /// Agent: fb, hilp, td3 (overrides the configuration).
+    #[arg(long)]
+    pub agent: Option<AgentKind>,
     /// Environment (overrides the configuration).
     #[arg(long)]
     pub env: Option<String>,
@@ -31,6 +35,13 @@ pub struct TrainArgs {
     /// Seed (overrides the configuration).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Dataset directory (overrides the configuration; default: collect random episodes).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Continue the run in `--out` from its last checkpoint, with its stored configuration
+    /// (no other configuration flag may be given).
+    #[arg(long)]
+    pub resume: bool,
     /// Run directory.
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
@@ -53,6 +64,12 @@ impl TrainArgs {
         if let Some(m) = self.memory {
             cfg.memory = m;
         }
+        if let Some(a) = self.agent {
+            cfg.agent = a;
+        }
+        if let Some(d) = &self.dataset {
+            cfg.dataset = Some(d.clone());
+        }
         if let Some(s) = self.steps {
             cfg.steps = s;
         }
@@ -62,6 +79,16 @@ impl TrainArgs {
         cfg.validate()?;
         Ok(cfg)
     }
+}
+
+/// Continues the run in `out` on `backend`.
+pub fn resume_on(
+    out: &std::path::Path,
+    backend: BackendKind,
+) -> Result<RunSummary, Box<dyn std::error::Error>> {
+    crate::with_backend!(backend, |B, device| {
+        train::resume::<Autodiff<B>>(out, &device).map_err(Box::<dyn std::error::Error>::from)
+    })
 }
 
 /// Trains with `cfg` into `out` on `backend`.
@@ -93,13 +120,17 @@ pub fn report(cfg: &TrainConfig, summary: &RunSummary) -> crate::Result<()> {
         println!("{:>7} {:>8.3} {:>8.3}", e.step, e.iqm, e.mean);
     }
     println!(
-        "FB-{} on {}: best checkpoint IQM {:.3}; random-policy floor (same protocol) {:.3}",
-        cfg.memory, cfg.env, summary.best_iqm, floor.mean
+        "{} on {}: best checkpoint IQM {:.3}; random-policy floor (same protocol) {:.3}",
+        cfg.method_name(),
+        cfg.env,
+        summary.best_iqm,
+        floor.mean
     );
     println!(
-        "FB loss {:.4} → {:.4}; {:.1} ms per learning step; run directory {}",
-        summary.fb_loss_first_last.0,
-        summary.fb_loss_first_last.1,
+        "{} {:.4} → {:.4}; {:.1} ms per learning step; run directory {}",
+        summary.main_loss,
+        summary.loss_first_last.0,
+        summary.loss_first_last.1,
         summary.ms_per_step,
         summary.dir.display()
     );
@@ -108,6 +139,25 @@ pub fn report(cfg: &TrainConfig, summary: &RunSummary) -> crate::Result<()> {
 
 /// Runs `fpmem train`.
 pub fn run(args: TrainArgs) -> CliResult {
+    if args.resume {
+        if args.config.is_some()
+            || args.agent.is_some()
+            || args.env.is_some()
+            || args.memory.is_some()
+            || args.steps.is_some()
+            || args.seed.is_some()
+            || args.dataset.is_some()
+        {
+            return Err("--resume continues with the run's stored config.toml; give only --out \
+                        (and --backend)"
+                .into());
+        }
+        let path = args.out.join("config.toml");
+        let cfg = TrainConfig::from_toml_file(&path, &TrainConfig::default())?;
+        let summary = resume_on(&args.out, args.backend)?;
+        report(&cfg, &summary)?;
+        return Ok(0);
+    }
     let cfg = args.resolve()?;
     let summary = train_on(&cfg, &args.out, args.backend)?;
     report(&cfg, &summary)?;

@@ -3,7 +3,7 @@
 use crate::{Error, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder};
-use burn::tensor::Tensor;
+use burn::tensor::{ElementConversion, Tensor};
 use burn::tensor::backend::Backend;
 use std::path::{Path, PathBuf};
 
@@ -95,4 +95,27 @@ pub fn shapes<B: Backend, M: Module<B>>(module: &M) -> Vec<Vec<usize>> {
     let mut v = Shapes(Vec::new());
     module.visit(&mut v);
     v.0
+}
+
+struct Finite<B: Backend>(Option<Tensor<B, 1>>);
+
+impl<B: Backend> ModuleVisitor<B> for Finite<B> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
+        let s = p.val().abs().sum();
+        self.0 = Some(match self.0.take() {
+            Some(acc) => acc + s,
+            None => s,
+        });
+    }
+}
+
+/// Whether every float parameter of a module is finite: the sum of all |θ| is finite iff every
+/// θ is (one host read; for checks before a checkpoint is written, not for the update loop).
+pub fn all_finite<B: Backend, M: Module<B>>(module: &M) -> bool {
+    let mut v = Finite::<B>(None);
+    module.visit(&mut v);
+    v.0.is_none_or(|t| {
+        let x: f64 = t.into_scalar().elem();
+        x.is_finite()
+    })
 }

@@ -493,6 +493,11 @@ impl<B: AutodiffBackend> Agent<B> for Fb<B> {
     fn device(&self) -> &B::Device {
         &self.device
     }
+
+    fn parameters_finite(&self) -> bool {
+        super::checkpoint::all_finite(&self.nets)
+            && self.actor.as_ref().is_none_or(super::checkpoint::all_finite)
+    }
 }
 
 impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {

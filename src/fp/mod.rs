@@ -92,6 +92,10 @@ pub trait Agent<B: AutodiffBackend> {
 
     /// The device the agent lives on.
     fn device(&self) -> &B::Device;
+
+    /// Whether every parameter is finite; the training loop checks it before writing a
+    /// checkpoint, so a diverged update never replaces the last good one.
+    fn parameters_finite(&self) -> bool;
 }
 
 /// A foundation policy (`algorithms.md` §5–§8): pre-trained without rewards; a task is given

@@ -68,6 +68,20 @@ pub struct TrainConfig {
     pub lr_actor: f64,
     /// Polyak rate.
     pub tau: f64,
+    /// Evaluation-time memory (§9): `recondition` (POPGym: re-encode the last L steps at every
+    /// step) or `carried` (ExORL: carry the state through the episode).
+    pub eval_memory: EvalMemory,
+}
+
+/// Evaluation-time memory mode (`algorithms.md` §9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalMemory {
+    /// Re-encode the last L steps from a fresh state at every step (POPGym).
+    #[default]
+    Recondition,
+    /// Carry the memory state through the whole episode (ExORL).
+    Carried,
 }
 
 /// Which agent a run trains.
@@ -157,13 +171,16 @@ impl Default for TrainConfig {
             lr_fb: 1e-4,
             lr_actor: 1e-4,
             tau: 0.01,
+            eval_memory: EvalMemory::Recondition,
         }
     }
 }
 
 impl TrainConfig {
     /// A preset by name: `paper` (the default), `small` (small networks, minutes on 2 CPU
-    /// cores) or `tiny` (seconds on 2 CPU cores: the quickstart and the learning test).
+    /// cores), `tiny` (seconds on 2 CPU cores: the quickstart and the learning test) or
+    /// `reduced` (the documented reduced scale of the POPGym experiment in RESULTS.md: tiny
+    /// networks, L 16, 1,500 steps, a couple of minutes per run on one core).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "paper" => Ok(Self::default()),
@@ -203,8 +220,27 @@ impl TrainConfig {
                 z_labels: 2_000,
                 ..Self::default()
             }),
+            "reduced" => Ok(TrainConfig {
+                steps: 1_500,
+                eval_every: 250,
+                log_every: 50,
+                collect_episodes: 500,
+                batch_size: 64,
+                window: 16,
+                d_latent: 16,
+                d_model: 32,
+                d_head: 64,
+                d_backward: 32,
+                gru_layers: 1,
+                s4d_state: 16,
+                transformer_d_model: 32,
+                lr_fb: 3e-4,
+                lr_actor: 3e-4,
+                z_labels: 2_000,
+                ..Self::default()
+            }),
             other => Err(Error::InvalidConfig(format!(
-                "unknown preset `{other}`; presets: paper, small, tiny"
+                "unknown preset `{other}`; presets: paper, small, tiny, reduced"
             ))),
         }
     }

@@ -1,24 +1,33 @@
 //! The training loop — the one place that wires data, agent, evaluation and checkpoints
-//! together (`style.md`): collect or load a dataset, pre-train FB without rewards, and at every
-//! evaluation infer z from reward-labelled dataset states and score zero-shot rollouts
-//! (`algorithms.md` §8, §9, §12).
+//! together (`style.md`): collect or load a dataset, pre-train an [`Agent`] (FB or HILP without
+//! rewards; TD3 on the dataset's stored rewards), and at every evaluation infer z from
+//! reward-labelled dataset states and score zero-shot rollouts (`algorithms.md` §8, §9, §12).
 //!
 //! A run directory holds `config.toml`, `metrics.jsonl` (training scalars every `log_every`
 //! steps), `evals.jsonl` (one line per evaluation: step, returns, IQM, mean) and
-//! `checkpoint/` (the networks at the last evaluation, written atomically).
+//! `checkpoint/` (the networks at the last evaluation and the file `step`). A checkpoint is
+//! written into a fresh folder which then replaces the old one, so a crash leaves either the
+//! old or the new checkpoint whole; a NaN/Inf loss stops the run before anything is saved.
+//!
+//! **Resuming** ([`resume`]): the run continues from the step in `checkpoint/step` with the
+//! configuration in `config.toml`; lines of `metrics.jsonl` / `evals.jsonl` after that step are
+//! dropped. Decision: optimiser moments are not stored (Adam restarts its moment estimates)
+//! and the sampler and device RNGs are re-seeded from `(seed, step)`, so a resumed run is
+//! deterministic but not bit-identical to an uninterrupted one.
 
 pub mod config;
+pub mod sweep;
 
-pub use config::{AgentKind, PaddingName, TrainConfig};
+pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig};
 
 use crate::cli::progress;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
 use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
-use crate::fp::{Agent, FoundationPolicy};
 use crate::eval::{iqm, mean};
+use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
-use crate::fp::fb::{Fb, FbConfig};
+use crate::fp::fb::FbConfig;
 use crate::{Error, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::{Tensor, TensorData};
@@ -51,8 +60,10 @@ pub struct RunSummary {
     pub best_iqm: f64,
     /// Mean learning-step time in milliseconds.
     pub ms_per_step: f64,
-    /// FB loss at the first and last log.
-    pub fb_loss_first_last: (f64, f64),
+    /// The metric that shows learning ([`Agent::main_loss`], e.g. `fb/loss`).
+    pub main_loss: &'static str,
+    /// That loss at the first and last log of this invocation.
+    pub loss_first_last: (f64, f64),
 }
 
 /// Writes `text` to `path` atomically.
@@ -92,6 +103,15 @@ pub fn fb_config(cfg: &TrainConfig, codec: &IoCodec) -> FbConfig {
     .with_lr_fb(cfg.lr_fb)
     .with_lr_actor(cfg.lr_actor)
     .with_tau(cfg.tau)
+    .with_grad_clamp(grad_clamp(cfg))
+}
+
+/// FB-M / HILP-M clamp every gradient element to ±1; the stack baselines do not (§13.1).
+fn grad_clamp(cfg: &TrainConfig) -> Option<f32> {
+    match cfg.memory {
+        crate::memory::MemoryKind::Stack => None,
+        _ => Some(1.0),
+    }
 }
 
 /// Loads `cfg.dataset`, or collects `cfg.collect_episodes` random episodes into
@@ -124,10 +144,11 @@ pub fn prepare_dataset(
     Ok(ds)
 }
 
-/// Evaluates an FB agent: z from `cfg.z_labels` labelled dataset states, then
-/// `cfg.eval_rollouts` zero-shot rollouts.
-pub fn evaluate<B: AutodiffBackend>(
-    agent: &Fb<B>,
+/// Evaluates an agent: z from `cfg.z_labels` labelled dataset states (foundation policies),
+/// then `cfg.eval_rollouts` zero-shot rollouts at dynamics `cfg.dynamics`, in the memory mode
+/// `cfg.eval_memory`. Returns the rollouts' returns.
+pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
     cfg: &TrainConfig,
     codec: &IoCodec,
     ds: &Dataset,
@@ -139,7 +160,7 @@ pub fn evaluate<B: AutodiffBackend>(
     let n = rewards.len();
     let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
-    let z = agent.infer_z(goals, rewards)?;
+    let z = agent.task_z(goals, rewards)?;
     let options = EnvOptions::default().with_dynamics(cfg.dynamics);
     let mut envs = (0..cfg.eval_rollouts)
         .map(|_| envs::make(&cfg.env, &options))
@@ -147,18 +168,23 @@ pub fn evaluate<B: AutodiffBackend>(
     let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
         .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
         .collect();
+    let mode = match cfg.eval_memory {
+        EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
+        EvalMemory::Carried => MemoryMode::Carried,
+    };
     rollout(
         &agent.policy(),
         codec,
         &mut envs,
         &seeds,
-        Some(z),
-        MemoryMode::Recondition { window: cfg.window },
+        z,
+        mode,
         &device,
     )
 }
 
-/// Runs training into `dir` on `device`. Deterministic given `cfg.seed` on ndarray.
+/// Runs training into `dir` on `device` from step 0 (files of an earlier run in `dir` are
+/// replaced). Deterministic given `cfg.seed` on ndarray.
 ///
 /// # Errors
 /// Bad configuration, dataset or environment errors, and [`Error::NonFinite`] when a loss
@@ -172,35 +198,292 @@ pub fn run<B: AutodiffBackend>(
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let cfg_text = toml::to_string(cfg).map_err(|e| Error::InvalidConfig(e.to_string()))?;
     write_atomic(&dir.join("config.toml"), &cfg_text)?;
-    let metrics_path = dir.join("metrics.jsonl");
-    let evals_path = dir.join("evals.jsonl");
-    for p in [&metrics_path, &evals_path] {
+    for name in ["metrics.jsonl", "evals.jsonl"] {
+        let p = dir.join(name);
         if p.exists() {
-            std::fs::remove_file(p).map_err(|e| Error::io(p, e))?;
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
         }
     }
+    for name in [CHECKPOINT, CHECKPOINT_NEW, CHECKPOINT_OLD] {
+        let p = dir.join(name);
+        if p.exists() {
+            std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    dispatch::<B>(cfg, dir, device, 0)
+}
 
+/// Continues the run in `dir` (see the module docs) on `device`; a run whose checkpoint is
+/// already at its last step just reports.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] when `dir` holds no run; [`Error::BadCheckpoint`] for a corrupt
+/// checkpoint; otherwise as [`run`].
+pub fn resume<B: AutodiffBackend>(dir: &Path, device: &B::Device) -> Result<RunSummary> {
+    let cfg_path = dir.join("config.toml");
+    if !cfg_path.exists() {
+        return Err(Error::InvalidConfig(format!(
+            "{} holds no run to resume (no config.toml)",
+            dir.display()
+        )));
+    }
+    let cfg = TrainConfig::from_toml_file(&cfg_path, &TrainConfig::default())?;
+    let Some(step) = checkpoint_step(dir)? else {
+        return run::<B>(&cfg, dir, device);
+    };
+    truncate_jsonl(&dir.join("metrics.jsonl"), step)?;
+    truncate_jsonl(&dir.join("evals.jsonl"), step)?;
+    dispatch::<B>(&cfg, dir, device, step)
+}
+
+const CHECKPOINT: &str = "checkpoint";
+const CHECKPOINT_NEW: &str = "checkpoint.new";
+const CHECKPOINT_OLD: &str = "checkpoint.old";
+
+/// The step of the checkpoint in `dir`, recovering from a crash between the two renames of
+/// [`save_checkpoint`]. `None` when there is no checkpoint.
+fn checkpoint_step(dir: &Path) -> Result<Option<u64>> {
+    let cur = dir.join(CHECKPOINT);
+    let old = dir.join(CHECKPOINT_OLD);
+    if !cur.exists() && old.exists() {
+        std::fs::rename(&old, &cur).map_err(|e| Error::io(&cur, e))?;
+    }
+    let f = cur.join("step");
+    if !f.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+    text.trim()
+        .parse::<u64>()
+        .map(Some)
+        .map_err(|e| Error::BadCheckpoint {
+            path: f,
+            reason: format!("step file does not hold a step number: {e}"),
+        })
+}
+
+/// Keeps the lines of a JSONL file whose `step` is ≤ `step`.
+fn truncate_jsonl(path: &Path, step: u64) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut kept = String::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| {
+            Error::BadInput(format!("{}: not a JSON line ({e}): {line}", path.display()))
+        })?;
+        if v.get("step").and_then(|s| s.as_u64()).is_some_and(|s| s <= step) {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    write_atomic(path, &kept)
+}
+
+/// Writes the agent into `checkpoint.new/`, then swaps it in for `checkpoint/`.
+fn save_checkpoint<B: AutodiffBackend, A: Agent<B>>(agent: &A, dir: &Path, step: u64) -> Result<()> {
+    let new = dir.join(CHECKPOINT_NEW);
+    let cur = dir.join(CHECKPOINT);
+    let old = dir.join(CHECKPOINT_OLD);
+    if new.exists() {
+        std::fs::remove_dir_all(&new).map_err(|e| Error::io(&new, e))?;
+    }
+    std::fs::create_dir_all(&new).map_err(|e| Error::io(&new, e))?;
+    agent.save(&new)?;
+    write_atomic(&new.join("step"), &format!("{step}\n"))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+    }
+    if cur.exists() {
+        std::fs::rename(&cur, &old).map_err(|e| Error::io(&cur, e))?;
+    }
+    std::fs::rename(&new, &cur).map_err(|e| Error::io(&cur, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+    }
+    Ok(())
+}
+
+/// Something to do with whichever agent a configuration names (see [`with_agent`]).
+pub trait AgentTask<B: AutodiffBackend> {
+    /// What the task returns.
+    type Output;
+    /// Runs the task on the freshly built agent.
+    fn run<A: Agent<B>>(self, agent: A) -> Result<Self::Output>;
+}
+
+/// Builds the agent `cfg.agent` names (with the codec's widths, on `device`, seeded with
+/// `seed`) and hands it to `task`.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] for impossible agent settings; errors of the task.
+pub fn with_agent<B: AutodiffBackend, T: AgentTask<B>>(
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    device: &B::Device,
+    seed: u64,
+    task: T,
+) -> Result<T::Output> {
+    match cfg.agent {
+        AgentKind::Fb => task.run(fb_config(cfg, codec).init::<B>(device, seed)?),
+        AgentKind::Hilp | AgentKind::Td3 => Err(Error::InvalidConfig(format!(
+            "agent `{}` is not available in this build",
+            cfg.agent.name()
+        ))),
+    }
+}
+
+struct TrainTask<'a> {
+    cfg: &'a TrainConfig,
+    codec: &'a IoCodec,
+    ds: &'a Dataset,
+    dir: &'a Path,
+    start: u64,
+}
+
+impl<B: AutodiffBackend> AgentTask<B> for TrainTask<'_> {
+    type Output = RunSummary;
+    fn run<A: Agent<B>>(self, agent: A) -> Result<RunSummary> {
+        train_agent(agent, self.cfg, self.codec, self.ds, self.dir, self.start)
+    }
+}
+
+/// Builds the agent `cfg.agent` names and trains it from `start`.
+fn dispatch<B: AutodiffBackend>(
+    cfg: &TrainConfig,
+    dir: &Path,
+    device: &B::Device,
+    start: u64,
+) -> Result<RunSummary> {
     let mut env = envs::make(&cfg.env, &EnvOptions::default().with_dynamics(cfg.dynamics))?;
     let codec = IoCodec::new(env.spec())?;
     let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
-    B::seed(device, cfg.seed);
-    let mut agent: Fb<B> = fb_config(cfg, &codec).init(device, cfg.seed)?;
+    B::seed(device, cfg.seed.wrapping_add(start));
+    let agent_seed = cfg.seed.wrapping_add(start.wrapping_mul(0x9E37_79B9));
+    let task = TrainTask {
+        cfg,
+        codec: &codec,
+        ds: &ds,
+        dir,
+        start,
+    };
+    with_agent::<B, _>(cfg, &codec, device, agent_seed, task)
+}
+
+/// Loads the checkpoint of the run in `dir` and evaluates it with `cfg` (usually the run's
+/// configuration with evaluation settings changed): returns the checkpoint's step and the
+/// rollouts' returns.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] when `dir` has no checkpoint; [`Error::BadCheckpoint`] when it does
+/// not match `cfg`'s architecture; dataset and environment errors.
+pub fn evaluate_checkpoint<B: AutodiffBackend>(
+    cfg: &TrainConfig,
+    dir: &Path,
+    device: &B::Device,
+    eval_index: u64,
+) -> Result<(u64, Vec<f64>)> {
+    let Some(step) = checkpoint_step(dir)? else {
+        return Err(Error::InvalidConfig(format!(
+            "{} has no checkpoint (checkpoint/step)",
+            dir.display()
+        )));
+    };
+    let mut env = envs::make(&cfg.env, &EnvOptions::default().with_dynamics(cfg.dynamics))?;
+    let codec = IoCodec::new(env.spec())?;
+    let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
+    struct EvalTask<'a> {
+        cfg: &'a TrainConfig,
+        codec: &'a IoCodec,
+        ds: &'a Dataset,
+        ckpt: PathBuf,
+        eval_index: u64,
+    }
+    impl<B: AutodiffBackend> AgentTask<B> for EvalTask<'_> {
+        type Output = Vec<f64>;
+        fn run<A: Agent<B>>(self, mut agent: A) -> Result<Vec<f64>> {
+            agent.load(&self.ckpt)?;
+            evaluate(&agent, self.cfg, self.codec, self.ds, self.eval_index)
+        }
+    }
+    let task = EvalTask {
+        cfg,
+        codec: &codec,
+        ds: &ds,
+        ckpt: dir.join(CHECKPOINT),
+        eval_index,
+    };
+    let returns = with_agent::<B, _>(cfg, &codec, device, cfg.seed, task)?;
+    Ok((step, returns))
+}
+
+/// The loop itself, for any [`Agent`].
+fn train_agent<B: AutodiffBackend, A: Agent<B>>(
+    mut agent: A,
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    ds: &Dataset,
+    dir: &Path,
+    start: u64,
+) -> Result<RunSummary> {
+    let device = agent.device().clone();
+    let metrics_path = dir.join("metrics.jsonl");
+    let evals_path = dir.join("evals.jsonl");
+    let mut evals: Vec<EvalRecord> = Vec::new();
+    if start > 0 {
+        agent.load(&dir.join(CHECKPOINT))?;
+        if evals_path.exists() {
+            let text = std::fs::read_to_string(&evals_path).map_err(|e| Error::io(&evals_path, e))?;
+            for line in text.lines().filter(|l| !l.trim().is_empty()) {
+                evals.push(serde_json::from_str(line).map_err(|e| {
+                    Error::BadInput(format!("{}: {e}", evals_path.display()))
+                })?);
+            }
+        }
+    }
     let sampler_cfg = SamplerConfig::default()
         .with_batch_size(cfg.batch_size)
         .with_window(cfg.window)
         .with_gamma(cfg.gamma)
         .with_padding(cfg.padding.into());
-    let mut sampler = WindowSampler::new(&ds, sampler_cfg, cfg.seed)?;
+    let sampler_seed = cfg.seed ^ start.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    let mut sampler = WindowSampler::new(ds, sampler_cfg, sampler_seed)?;
     let mut batch = sampler.sample();
 
     let bar = progress::bar(cfg.steps, "training");
-    let mut evals = Vec::new();
+    bar.set_position(start);
+    let main_loss = agent.main_loss();
     let mut first_loss = None;
     let mut last_loss = f64::NAN;
     let mut train_time = 0.0;
-    for step in 0..=cfg.steps {
-        if step % cfg.eval_every == 0 || step == cfg.steps {
-            let returns = evaluate(&agent, cfg, &codec, &ds, step / cfg.eval_every)?;
+    let mut last_metrics = None;
+    let check = |values: &[(&'static str, f64)], step: u64| -> Result<()> {
+        for (k, v) in values {
+            if !v.is_finite() {
+                return Err(Error::NonFinite {
+                    what: k.to_string(),
+                    step,
+                    value: *v,
+                });
+            }
+        }
+        Ok(())
+    };
+    for step in start..=cfg.steps {
+        let is_eval = step % cfg.eval_every == 0 || step == cfg.steps;
+        if is_eval && !(step == start && start > 0) {
+            if let Some(m) = &last_metrics {
+                check(&crate::fp::Metrics::values(m), step)?;
+            }
+            if !agent.parameters_finite() {
+                return Err(Error::NonFinite {
+                    what: "a network parameter".into(),
+                    step,
+                    value: f64::NAN,
+                });
+            }
+            let returns = evaluate(&agent, cfg, codec, ds, step / cfg.eval_every)?;
             let rec = EvalRecord {
                 step,
                 iqm: iqm(&returns)?,
@@ -213,29 +496,21 @@ pub fn run<B: AutodiffBackend>(
             )?;
             bar.set_message(format!("iqm {:.3}", rec.iqm));
             evals.push(rec);
-            agent.save(&dir.join("checkpoint"))?;
+            save_checkpoint(&agent, dir, step)?;
         }
         if step == cfg.steps {
             break;
         }
         let t = Instant::now();
         sampler.sample_into(&mut batch);
-        let tensors = codec.encode_batch(&batch).into_tensors::<B>(device);
+        let tensors = codec.encode_batch(&batch).into_tensors::<B>(&device);
         let metrics = agent.update(&tensors)?;
         if (step + 1) % cfg.log_every == 0 {
             let values = metrics.values();
-            for (k, v) in &values {
-                if !v.is_finite() {
-                    return Err(Error::NonFinite {
-                        what: k.to_string(),
-                        step: step + 1,
-                        value: *v,
-                    });
-                }
-            }
+            check(&values, step + 1)?;
             let loss = values
                 .iter()
-                .find(|(k, _)| *k == "fb/loss")
+                .find(|(k, _)| *k == main_loss)
                 .map_or(f64::NAN, |v| v.1);
             first_loss.get_or_insert(loss);
             last_loss = loss;
@@ -246,6 +521,7 @@ pub fn run<B: AutodiffBackend>(
             }
             append_line(&metrics_path, &serde_json::Value::Object(obj).to_string())?;
         }
+        last_metrics = Some(metrics);
         train_time += t.elapsed().as_secs_f64();
         bar.inc(1);
     }
@@ -254,11 +530,13 @@ pub fn run<B: AutodiffBackend>(
         .iter()
         .map(|e| e.iqm)
         .fold(f64::NEG_INFINITY, f64::max);
+    let trained = cfg.steps.saturating_sub(start).max(1);
     Ok(RunSummary {
         dir: dir.to_path_buf(),
         evals,
         best_iqm,
-        ms_per_step: train_time * 1e3 / cfg.steps as f64,
-        fb_loss_first_last: (first_loss.unwrap_or(f64::NAN), last_loss),
+        ms_per_step: train_time * 1e3 / trained as f64,
+        main_loss,
+        loss_first_last: (first_loss.unwrap_or(f64::NAN), last_loss),
     })
 }

@@ -1,0 +1,152 @@
+//! `fpmem experiment popgym`: the paper's POPGym experiment (Table 4) as one resumable
+//! command — every method × environment × seed trained and evaluated zero-shot, then the
+//! report (markdown table + learning curves).
+
+use super::CliResult;
+use super::backend::BackendKind;
+use crate::train::TrainConfig;
+use crate::train::sweep::{self, Method, RunOutcome};
+use burn::backend::Autodiff;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The five POPGym environments of the paper.
+pub const POPGYM_ENVS: [&str; 5] = [
+    "StatelessCartPoleHard",
+    "NoisyStatelessCartPoleHard",
+    "StatelessPendulumHard",
+    "NoisyStatelessPendulumHard",
+    "RepeatPreviousHard",
+];
+
+/// The methods of the paper's Table 4.
+pub const POPGYM_METHODS: [&str; 6] = [
+    "fb-stack",
+    "hilp-stack",
+    "td3-gru",
+    "fb-gru",
+    "fb-s4d",
+    "fb-transformer",
+];
+
+/// Experiments.
+#[derive(Debug, Subcommand)]
+pub enum ExperimentCommand {
+    /// POPGym: methods × the five Hard environments × seeds (the paper's Table 4).
+    Popgym(PopgymArgs),
+}
+
+/// Arguments of `fpmem experiment popgym`.
+#[derive(Debug, Args)]
+pub struct PopgymArgs {
+    /// Methods (`agent-memory`), comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = POPGYM_METHODS.map(String::from))]
+    pub methods: Vec<String>,
+    /// Environments, comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = POPGYM_ENVS.map(String::from))]
+    pub envs: Vec<String>,
+    /// Seeds, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    pub seeds: Vec<u64>,
+    /// Configuration preset: `paper` (500k steps, L 64, the paper's networks) or `reduced`
+    /// (minutes per run on one CPU core).
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// TOML overrides applied to the preset (keys of `TrainConfig`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Learning steps (overrides the preset).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Random-policy episodes collected per environment for the shared dataset.
+    #[arg(long, default_value_t = 5000)]
+    pub episodes: usize,
+    /// Runs trained in parallel.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Output directory (one run directory per method × env × seed).
+    #[arg(long, default_value = "runs/popgym")]
+    pub out: PathBuf,
+    /// Backend.
+    #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
+    pub backend: BackendKind,
+}
+
+/// Runs an experiment command.
+pub fn run(cmd: ExperimentCommand) -> CliResult {
+    let ExperimentCommand::Popgym(args) = cmd;
+    let base = TrainConfig::preset(&args.preset)?;
+    let mut base = match &args.config {
+        Some(p) => TrainConfig::from_toml_file(p, &base)?,
+        None => base,
+    };
+    if let Some(s) = args.steps {
+        base.steps = s;
+    }
+    base.validate()?;
+    let methods = args
+        .methods
+        .iter()
+        .map(|m| Method::parse(m))
+        .collect::<crate::Result<Vec<_>>>()?;
+    for e in &args.envs {
+        crate::envs::make(e, &crate::envs::EnvOptions::default())?;
+    }
+    let runs = sweep::grid(&base, &methods, &args.envs, &args.seeds, &args.out);
+    eprintln!(
+        "{} runs ({} methods × {} envs × {} seeds), {} steps each, {} in parallel → {}",
+        runs.len(),
+        methods.len(),
+        args.envs.len(),
+        args.seeds.len(),
+        base.steps,
+        args.jobs,
+        args.out.display()
+    );
+    let t = Instant::now();
+    sweep::prepare_datasets(&runs, args.episodes)?;
+    let bar = super::progress::bar(runs.len() as u64, "runs");
+    let on_done = |i: usize, o: &RunOutcome| {
+        let r = &runs[i];
+        let what = match o {
+            RunOutcome::Skipped => "already finished".to_string(),
+            RunOutcome::Finished(best) => format!("best IQM {best:.3}"),
+            RunOutcome::Failed(e) => format!("FAILED: {e}"),
+        };
+        bar.println(format!(
+            "[{:>6.0} s] {} {} seed {}: {what}",
+            t.elapsed().as_secs_f64(),
+            r.config.env,
+            r.config.method_name(),
+            r.config.seed
+        ));
+        if !bar.is_hidden() {
+            bar.inc(1);
+        } else {
+            eprintln!(
+                "[{:>6.0} s] {} {} seed {}: {what}",
+                t.elapsed().as_secs_f64(),
+                r.config.env,
+                r.config.method_name(),
+                r.config.seed
+            );
+        }
+    };
+    let outcomes = crate::with_backend!(args.backend, |Bk, device| {
+        Ok::<_, Box<dyn std::error::Error>>(sweep::run_grid::<Autodiff<Bk>>(
+            &runs, args.jobs, &device, &on_done,
+        ))
+    })?;
+    bar.finish_and_clear();
+    let failed = outcomes
+        .iter()
+        .filter(|o| matches!(o, RunOutcome::Failed(_)))
+        .count();
+    eprintln!(
+        "{} runs done in {:.0} s, {failed} failed",
+        outcomes.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(if failed == 0 { 0 } else { 1 })
+}

@@ -1,0 +1,146 @@
+//! The training loop's run-directory contract: resuming continues from the last checkpoint
+//! without duplicating or losing records, evaluation of a stored checkpoint, and a diverging
+//! run stops with an error while its last good checkpoint stays intact.
+
+use burn::backend::{Autodiff, NdArray};
+use fpmem::Error;
+use fpmem::train::{self, EvalRecord, TrainConfig};
+use std::path::{Path, PathBuf};
+
+type AB = Autodiff<NdArray>;
+
+fn tempdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fpmem-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn micro(env: &str) -> TrainConfig {
+    let mut cfg = TrainConfig::preset("tiny").unwrap();
+    cfg.env = env.into();
+    cfg.steps = 40;
+    cfg.eval_every = 20;
+    cfg.log_every = 10;
+    cfg.eval_rollouts = 2;
+    cfg.z_labels = 200;
+    cfg.collect_episodes = 20;
+    cfg.batch_size = 16;
+    cfg.window = 4;
+    cfg
+}
+
+fn steps_of(path: &Path) -> Vec<u64> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn resume_continues_from_the_checkpoint_and_drops_later_records() {
+    let dir = tempdir("resume");
+    let cfg = micro("StatelessPendulumHard");
+    let device = Default::default();
+    let first = train::run::<AB>(&cfg, &dir, &device).unwrap();
+    assert_eq!(
+        first.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
+        vec![0, 20, 40]
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("checkpoint/step"))
+            .unwrap()
+            .trim(),
+        "40"
+    );
+
+    // Lengthen the run and leave a stray record after the checkpoint, as an interrupted run
+    // would (it evaluated but died before the checkpoint swap).
+    let mut longer = cfg.clone();
+    longer.steps = 80;
+    std::fs::write(
+        dir.join("config.toml"),
+        toml::to_string(&longer).unwrap(),
+    )
+    .unwrap();
+    let stray = EvalRecord {
+        step: 60,
+        returns: vec![0.0],
+        iqm: 0.0,
+        mean: 0.0,
+    };
+    let mut evals = std::fs::read_to_string(dir.join("evals.jsonl")).unwrap();
+    evals.push_str(&serde_json::to_string(&stray).unwrap());
+    evals.push('\n');
+    std::fs::write(dir.join("evals.jsonl"), evals).unwrap();
+
+    let resumed = train::resume::<AB>(&dir, &device).unwrap();
+    assert_eq!(
+        resumed.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
+        vec![0, 20, 40, 60, 80],
+        "earlier evaluations kept, the stray one replaced"
+    );
+    assert_eq!(steps_of(&dir.join("evals.jsonl")), vec![0, 20, 40, 60, 80]);
+    assert_eq!(
+        steps_of(&dir.join("metrics.jsonl")),
+        vec![10, 20, 30, 40, 50, 60, 70, 80],
+        "training metrics are neither repeated nor lost"
+    );
+    assert!(!dir.join("checkpoint.new").exists() && !dir.join("checkpoint.old").exists());
+
+    // The stored checkpoint evaluates again, with other settings.
+    let mut ev = longer.clone();
+    ev.eval_rollouts = 3;
+    let (step, returns) = train::evaluate_checkpoint::<AB>(&ev, &dir, &device, 7).unwrap();
+    assert_eq!((step, returns.len()), (80, 3));
+    assert!(returns.iter().all(|r| r.is_finite()));
+    // A configuration of another architecture cannot load it.
+    let mut other = longer.clone();
+    other.d_model = 48;
+    assert!(matches!(
+        train::evaluate_checkpoint::<AB>(&other, &dir, &device, 7),
+        Err(Error::BadCheckpoint { .. })
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn resume_needs_a_run_directory() {
+    let dir = tempdir("nothing");
+    std::fs::create_dir_all(&dir).unwrap();
+    let err = train::resume::<AB>(&dir, &Default::default()).unwrap_err();
+    assert!(err.to_string().contains("config.toml"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
+    let dir = tempdir("nan");
+    let mut cfg = micro("StatelessPendulumHard");
+    cfg.eval_every = 1;
+    cfg.log_every = 1;
+    cfg.lr_fb = 1e38; // one Adam step moves every parameter by ~1e38
+    cfg.lr_actor = 1e38;
+    let device = Default::default();
+    let err = train::run::<AB>(&cfg, &dir, &device).unwrap_err();
+    let Error::NonFinite { step, .. } = err else {
+        panic!("expected a NonFinite error, got {err}");
+    };
+    let saved: u64 = std::fs::read_to_string(dir.join("checkpoint/step"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(saved < step, "checkpoint of step {saved} precedes the failure at {step}");
+    let mut ev = cfg.clone();
+    ev.lr_fb = 1e-4;
+    ev.lr_actor = 1e-4;
+    let (at, returns) = train::evaluate_checkpoint::<AB>(&ev, &dir, &device, 0).unwrap();
+    assert_eq!(at, saved);
+    assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
