@@ -5,7 +5,7 @@ use fpmem::Error;
 use fpmem::data::npz::{episode_file_name, parse_episode_file_name, utc_stamp};
 use fpmem::data::{
     Dataset, DatasetInfo, Episode, EpisodeBuilder, EpisodeParts, EpisodeWeighting, FrameStack,
-    Padding, SamplerConfig, TransitionRange, WindowBatch, WindowSampler,
+    FutureGoals, Padding, SamplerConfig, TransitionRange, WindowBatch, WindowSampler,
 };
 use fpmem::envs::{ActionSpace, EnvSpec, ObservationSpace};
 use ndarray::{Array1, Array2};
@@ -1103,3 +1103,145 @@ const NUMPY_STORED_HEX: &str = concat!(
     "6973636f756e742e6e7079504b01022d032d000000000000002100f7e564b1e0000000e00000000b0000000000000000",
     "000000800147030000706879736963732e6e7079504b0506000000000500050020010000640400000000",
 );
+
+// ------------------------------------------------------------------------------------------
+// HILP future goals
+
+/// `e` episodes of `t` transitions whose observation row k of episode i is `[1000 i + k]`, so a
+/// goal value names its episode and row.
+fn indexed_episodes(e: usize, t: usize) -> Dataset {
+    let eps = (0..e)
+        .map(|i| {
+            Episode::new(EpisodeParts {
+                obs_dim: 1,
+                action_dim: 1,
+                state_dim: 0,
+                observations: (0..=t).map(|k| (1000 * i + k) as f32).collect(),
+                actions: vec![0.0; t + 1],
+                rewards: vec![0.0; t + 1],
+                discounts: vec![1.0; t + 1],
+                states: vec![],
+            })
+            .unwrap()
+        })
+        .collect();
+    Dataset::from_episodes(eps).unwrap()
+}
+
+/// `(episode, row)` of a goal of [`indexed_episodes`].
+fn goal_origin(v: f32) -> (usize, usize) {
+    let v = v as usize;
+    (v / 1000, v % 1000)
+}
+
+#[test]
+fn future_goals_lie_later_in_the_same_episode() {
+    let ds = indexed_episodes(3, 200);
+    let fg = FutureGoals {
+        p_geom: 0.25,
+        p_current: 0.0,
+        p_random: 0.0,
+    };
+    let cfg = SamplerConfig::default()
+        .with_batch_size(2000)
+        .with_window(2)
+        .with_future_goals(fg);
+    let b = WindowSampler::new(&ds, cfg, 5).unwrap().sample();
+    assert_eq!(b.future_goals.len(), 2000);
+    let mut offsets = 0.0;
+    for i in 0..b.batch_size {
+        let (e, row) = goal_origin(b.future_goals[i]);
+        let t = b.steps[i];
+        assert_eq!(e, b.episodes[i], "item {i}: goal from another episode");
+        assert!(row > t && row <= 200, "item {i}: t {t}, goal row {row}");
+        offsets += (row - t) as f64;
+    }
+    // Geom(0.25) on {1, 2, …} has mean 4 (slightly less with clipping at the episode end).
+    let mean = offsets / 2000.0;
+    assert!((3.5..=4.3).contains(&mean), "{mean}");
+    // The tensor view carries them; batches without future goals carry none.
+    let tb = b.to_tensors::<NdArray>(&Default::default());
+    assert_eq!(tb.future_goals.map(|t| t.dims()), Some([2000, 1]));
+    let plain = SamplerConfig::default().with_batch_size(8).with_window(2);
+    let b = WindowSampler::new(&ds, plain, 5).unwrap().sample();
+    assert!(b.future_goals.is_empty());
+    assert!(
+        b.to_tensors::<NdArray>(&Default::default())
+            .future_goals
+            .is_none()
+    );
+}
+
+#[test]
+fn future_goal_fractions_follow_the_authors_defaults() {
+    let ds = indexed_episodes(20, 50);
+    let cfg = SamplerConfig::default()
+        .with_batch_size(8000)
+        .with_window(1)
+        .with_future_goals(FutureGoals::AUTHORS);
+    let b = WindowSampler::new(&ds, cfg, 11).unwrap().sample();
+    let (mut current, mut other_episode, mut later) = (0usize, 0usize, 0usize);
+    for i in 0..b.batch_size {
+        let (e, row) = goal_origin(b.future_goals[i]);
+        if e != b.episodes[i] {
+            other_episode += 1;
+        } else if row == b.steps[i] {
+            current += 1;
+        } else if row > b.steps[i] {
+            later += 1;
+        }
+    }
+    let f = |c: usize| c as f64 / 8000.0;
+    // Current: 0.2 (+ random draws that hit it, ≈ 0.3/1000); random from another episode:
+    // 0.3 · 19/20; future: 0.5 (+ random draws later in the same episode, ≤ 0.3/20).
+    assert!((f(current) - 0.2).abs() < 0.02, "current {}", f(current));
+    assert!(
+        (f(other_episode) - 0.285).abs() < 0.02,
+        "random {}",
+        f(other_episode)
+    );
+    assert!((0.48..=0.53).contains(&f(later)), "future {}", f(later));
+}
+
+#[test]
+fn future_goals_are_deterministic_per_seed_and_checked() {
+    let ds = indexed_episodes(4, 30);
+    let cfg = SamplerConfig::default()
+        .with_batch_size(64)
+        .with_window(3)
+        .with_future_goals(FutureGoals::ORIGINAL_HILP);
+    let mut a = WindowSampler::new(&ds, cfg.clone(), 3).unwrap();
+    let mut b = WindowSampler::new(&ds, cfg.clone(), 3).unwrap();
+    let first = a.sample();
+    assert_eq!(first, b.sample());
+    let mut c = WindowSampler::new(&ds, cfg, 4).unwrap();
+    assert_ne!(first.future_goals, c.sample().future_goals);
+    let mut reused = WindowBatch::default();
+    c.reseed(3);
+    c.sample_into(&mut reused);
+    assert_eq!(reused, first);
+    for bad in [
+        FutureGoals {
+            p_geom: 0.0,
+            ..FutureGoals::AUTHORS
+        },
+        FutureGoals {
+            p_random: 1.0,
+            ..FutureGoals::AUTHORS
+        },
+        FutureGoals {
+            p_current: 0.8,
+            p_random: 0.3,
+            ..FutureGoals::AUTHORS
+        },
+    ] {
+        let cfg = SamplerConfig::default().with_future_goals(bad);
+        assert!(
+            matches!(
+                WindowSampler::new(&ds, cfg, 0),
+                Err(Error::InvalidConfig(_))
+            ),
+            "{bad:?}"
+        );
+    }
+}

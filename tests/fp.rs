@@ -9,12 +9,12 @@ use burn::tensor::{Tensor, TensorData};
 use fpmem::data::{Dataset, EpisodeBuilder, SamplerConfig, WindowSampler};
 use fpmem::envs::{self, EnvOptions};
 use fpmem::fp::codec::IoCodec;
-use fpmem::fp::{Agent, FoundationPolicy};
 use fpmem::fp::fb::{FbConfig, last, pairs, shift_in};
 use fpmem::fp::losses::{
     diag_mean, fb_head_terms, fb_infer_z, hilp_infer_z, offdiag_mean, ortho_loss,
 };
 use fpmem::fp::polyak::polyak;
+use fpmem::fp::{Agent, FoundationPolicy};
 use fpmem::memory::{GruMemoryConfig, MemoryConfig};
 
 type B = NdArray;
@@ -76,7 +76,7 @@ fn hilp_z_inference_is_least_squares() {
     // Φ = [[1,0],[0,1],[1,1]], r = [1,2,3] → z* = [1, 2] (exact fit), then radius √2.
     let phi = t2(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], [3, 2]);
     let r = t2(&[1.0, 2.0, 3.0], [3, 1]);
-    let z = vec2(hilp_infer_z(phi, r));
+    let z = vec2(hilp_infer_z(phi, r).unwrap());
     let s = 2f32.sqrt() / 5f32.sqrt();
     assert!(
         (z[0] - s).abs() < 1e-5 && (z[1] - 2.0 * s).abs() < 1e-5,

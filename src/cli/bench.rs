@@ -103,6 +103,7 @@ fn time_fb<B: AutodiffBackend>(
         rewards: r2(1),
         positions: pos.clone(),
         next_positions: pos.add_scalar(1),
+        future_goals: None,
     };
     for _ in 0..args.warmup {
         agent.update(&batch)?;

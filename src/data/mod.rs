@@ -35,6 +35,6 @@ mod sampler;
 pub use dataset::{Dataset, DatasetInfo};
 pub use episode::{Episode, EpisodeBuilder, EpisodeParts};
 pub use sampler::{
-    EpisodeWeighting, FrameStack, FrameStackBatch, FrameStackTensorBatch, Padding, SamplerConfig,
-    TensorBatch, TransitionRange, WindowBatch, WindowSampler,
+    EpisodeWeighting, FrameStack, FrameStackBatch, FrameStackTensorBatch, FutureGoals, Padding,
+    SamplerConfig, TensorBatch, TransitionRange, WindowBatch, WindowSampler,
 };

@@ -17,6 +17,7 @@
 //! | `rewards` | `reward[t + 1]` (the stored reward; relabel for other tasks) | `[N, 1]` |
 //! | `positions` | `pos = t + 1` | `[N]` |
 //! | `next_positions` | `next_pos = t + 2` | `[N]` |
+//! | `future_goals` | HILP's goal `g` for φ ([`FutureGoals`]; empty unless configured) | `[N, n_g]` |
 //!
 //! Indices `< 0` are padding ([`Padding`]). Row `ℓ ∈ 0..L` of `O_t` / `A_t` is episode time
 //! `t − L + 1 + ℓ`, so it is padding exactly when `ℓ < L − pos` (for `O_{t+1}` / `A_{t+1}^data`:
@@ -75,6 +76,64 @@ pub enum EpisodeWeighting {
     Uniform,
 }
 
+/// HILP's goal sampling for the Hilbert representation φ (`algorithms.md` §7.1): per drawn
+/// transition `t` of episode `e` with `T` transitions,
+///
+/// 1. the future goal `g = goal(o_{t+k})`, `k ~ Geom(p_geom)` on `{1, 2, …}`, clipped to the
+///    episode end (`t + k ≤ T`);
+/// 2. with probability `p_current / (1 − p_random)` replaced by the current goal `g_t`;
+/// 3. then with probability `p_random` replaced by the goal of a random dataset state (a fresh
+///    draw of `(episode, t)` with the sampler's episode weighting, its observation `o_t`).
+///
+/// Overall fractions: `p_random` random, `p_current` current (for `p_random < 1`), the rest
+/// future goals.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FutureGoals {
+    /// Success probability of the geometric offset (`1 − γ_goal`; 0.01 ⇔ γ_goal = 0.99).
+    pub p_geom: f64,
+    /// Overall fraction of current goals `g_t`.
+    pub p_current: f64,
+    /// Overall fraction of random dataset goals.
+    pub p_random: f64,
+}
+
+impl FutureGoals {
+    /// The authors' code (the default): `p_geom 0.01, p_current 0.2, p_random 0.3`.
+    pub const AUTHORS: FutureGoals = FutureGoals {
+        p_geom: 0.01,
+        p_current: 0.2,
+        p_random: 0.3,
+    };
+    /// Original HILP: `p_geom 0.01` (goal discount 0.99), `p_current 0`, `p_random 0.375`.
+    pub const ORIGINAL_HILP: FutureGoals = FutureGoals {
+        p_geom: 0.01,
+        p_current: 0.0,
+        p_random: 0.375,
+    };
+
+    fn check(&self) -> Result<()> {
+        let ok = self.p_geom > 0.0
+            && self.p_geom <= 1.0
+            && (0.0..=1.0).contains(&self.p_current)
+            && (0.0..1.0).contains(&self.p_random)
+            && self.p_current + self.p_random <= 1.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::InvalidConfig(format!(
+                "future goals need 0 < p_geom ≤ 1, p_current ≥ 0, 0 ≤ p_random < 1 and \
+                 p_current + p_random ≤ 1, got {self:?}"
+            )))
+        }
+    }
+}
+
+impl Default for FutureGoals {
+    fn default() -> Self {
+        FutureGoals::AUTHORS
+    }
+}
+
 /// Options of the [`WindowSampler`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SamplerConfig {
@@ -94,6 +153,10 @@ pub struct SamplerConfig {
     /// The observation columns that make up a goal `g` (B's / φ's input), in this order; `None`
     /// (the default) uses the whole observation.
     pub goal_columns: Option<Vec<usize>>,
+    /// HILP's future goals ([`WindowBatch::future_goals`]); `None` (the default) samples none,
+    /// so the other fields' draws and cost are unchanged.
+    #[serde(default)]
+    pub future_goals: Option<FutureGoals>,
 }
 
 impl Default for SamplerConfig {
@@ -106,6 +169,7 @@ impl Default for SamplerConfig {
             transitions: TransitionRange::All,
             episodes: EpisodeWeighting::ProportionalToLength,
             goal_columns: None,
+            future_goals: None,
         }
     }
 }
@@ -144,6 +208,11 @@ impl SamplerConfig {
     /// Sets the goal columns.
     pub fn with_goal_columns(mut self, cols: Option<Vec<usize>>) -> Self {
         self.goal_columns = cols;
+        self
+    }
+    /// Samples HILP's future goals with these probabilities (e.g. [`FutureGoals::AUTHORS`]).
+    pub fn with_future_goals(mut self, goals: FutureGoals) -> Self {
+        self.future_goals = Some(goals);
         self
     }
 }
@@ -205,6 +274,9 @@ pub struct WindowBatch {
     pub episodes: Vec<usize>,
     /// The transition `t` of each item, `[N]`.
     pub steps: Vec<usize>,
+    /// HILP's goals for φ ([`FutureGoals`]), `[N, n_g]`; empty unless
+    /// [`SamplerConfig::future_goals`] is set.
+    pub future_goals: Vec<f32>,
 }
 
 /// A [`WindowBatch`] as Burn tensors.
@@ -230,6 +302,8 @@ pub struct TensorBatch<B: Backend> {
     pub positions: Tensor<B, 1, Int>,
     /// `next_pos = t + 2`, `[N]`.
     pub next_positions: Tensor<B, 1, Int>,
+    /// HILP's goals for φ, `[N, n_g]`; `None` when the batch has none.
+    pub future_goals: Option<Tensor<B, 2>>,
 }
 
 fn t3<B: Backend>(v: Vec<f32>, shape: [usize; 3], device: &B::Device) -> Tensor<B, 3> {
@@ -262,6 +336,8 @@ impl WindowBatch {
     /// Moves the batch into tensors on `device` (shapes as in [`TensorBatch`]).
     pub fn into_tensors<B: Backend>(self, device: &B::Device) -> TensorBatch<B> {
         let (o, a, n) = (self.obs_shape(), self.action_shape(), self.batch_size);
+        let future_goals = (!self.future_goals.is_empty())
+            .then(|| t2(self.future_goals, [n, self.goal_dim], device));
         TensorBatch {
             observations: t3(self.observations, o, device),
             next_observations: t3(self.next_observations, o, device),
@@ -273,6 +349,7 @@ impl WindowBatch {
             rewards: t2(self.rewards, [n, 1], device),
             positions: t1i(self.positions, device),
             next_positions: t1i(self.next_positions, device),
+            future_goals,
         }
     }
 
@@ -466,7 +543,7 @@ impl<D: Borrow<Dataset>> WindowSampler<D> {
     /// A sampler over `data`, its generator seeded with `seed` (`ChaCha8Rng::seed_from_u64`).
     ///
     /// Errors ([`Error::InvalidConfig`]): batch size or window 0, γ not in `[0, 1]`, an empty or
-    /// out-of-range goal column list, or no eligible transition (every episode has `T = 1` under
+    /// out-of-range goal column list, impossible [`FutureGoals`] probabilities, or no eligible transition (every episode has `T = 1` under
     /// [`TransitionRange::ExcludeLast`]).
     pub fn new(data: D, config: SamplerConfig, seed: u64) -> Result<Self> {
         let ds: &Dataset = data.borrow();
@@ -485,6 +562,9 @@ impl<D: Borrow<Dataset>> WindowSampler<D> {
                 "sampler discount γ must lie in [0, 1], got {}",
                 config.gamma
             )));
+        }
+        if let Some(fg) = &config.future_goals {
+            fg.check()?;
         }
         let goal_dim = match &config.goal_columns {
             None => ds.obs_dim(),
@@ -569,6 +649,30 @@ impl<D: Borrow<Dataset>> WindowSampler<D> {
         }
     }
 
+    /// The `(episode, observation row)` of HILP's goal for transition `t` of episode `e`
+    /// ([`FutureGoals`]).
+    fn draw_future_goal(&mut self, fg: &FutureGoals, e: usize, t: usize) -> (usize, usize) {
+        let ds: &Dataset = self.data.borrow();
+        let last = ds.episodes()[e].rows() - 1; // T
+        // k ~ Geom(p) on {1, 2, …} by inversion: k = ⌈ln(1 − u) / ln(1 − p)⌉.
+        let u: f64 = self.rng.random();
+        let k = if fg.p_geom >= 1.0 {
+            1.0
+        } else {
+            ((1.0 - u).ln() / (1.0 - fg.p_geom).ln()).ceil().max(1.0)
+        };
+        let future = (t as f64 + k).min(last as f64) as usize;
+        let mut goal = (e, future.max(t + 1).min(last));
+        let p_cur = fg.p_current / (1.0 - fg.p_random);
+        if self.rng.random::<f64>() < p_cur {
+            goal = (e, t);
+        }
+        if self.rng.random::<f64>() < fg.p_random {
+            goal = self.draw();
+        }
+        goal
+    }
+
     /// A fresh batch of windows. For a training loop prefer [`sample_into`](Self::sample_into),
     /// which reuses the buffers.
     pub fn sample(&mut self) -> WindowBatch {
@@ -584,11 +688,25 @@ impl<D: Borrow<Dataset>> WindowSampler<D> {
         let (n, l) = (self.config.batch_size, self.config.window);
         let (o, a, g) = (ds.obs_dim(), ds.action_dim(), self.goal_dim);
         batch.resize(n, l, o, a, g);
+        let future = self.config.future_goals;
+        match future {
+            Some(_) => batch.future_goals.resize(n * g, 0.0),
+            None => batch.future_goals.clear(),
+        }
         let repeat = self.config.padding == Padding::RepeatFirst;
         let gamma = self.config.gamma;
         let li = l as isize;
         for i in 0..n {
             let (e, t) = self.draw();
+            if let Some(fg) = future {
+                let (ge, gr) = self.draw_future_goal(&fg, e, t);
+                let ds: &Dataset = self.data.borrow();
+                write_goal(
+                    &mut batch.future_goals[i * g..(i + 1) * g],
+                    ds.episodes()[ge].observation(gr),
+                    self.config.goal_columns.as_deref(),
+                );
+            }
             let ds: &Dataset = self.data.borrow();
             let ep = &ds.episodes()[e];
             let (obs, act) = (ep.observations(), ep.actions());

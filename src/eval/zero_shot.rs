@@ -9,8 +9,8 @@
 
 use crate::data::Dataset;
 use crate::envs::{ActionSpace, ContextualEnv};
-use crate::fp::codec::{IoCodec, argmax};
 use crate::fp::Policy;
+use crate::fp::codec::{IoCodec, argmax};
 use crate::{Error, Result};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Int, Tensor, TensorData};

@@ -183,6 +183,7 @@ impl IoCodec {
             next_positions: b.next_positions.clone(),
             episodes: b.episodes.clone(),
             steps: b.steps.clone(),
+            future_goals: enc_goal(&b.future_goals),
         }
     }
 }

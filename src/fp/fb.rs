@@ -19,11 +19,11 @@
 //! actions substituted for the last action of the critic window; the target averages the
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
 
-use super::{Agent, FoundationPolicy, Metrics, Policy};
 use super::encoder::{MemEnc, MemEncConfig};
 use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
+use super::{Agent, FoundationPolicy, Metrics, Policy};
 use crate::data::TensorBatch as UpdateBatch;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::{Error, Result};
@@ -163,6 +163,59 @@ impl<B: Backend> ActorNet<B> {
     }
 }
 
+/// The widths of the windowed networks F / ψ and π (shared by FB and HILP, whose successor
+/// net ψ has exactly F's architecture, `algorithms.md` §7.2).
+pub(crate) struct WindowNetShape<'a> {
+    pub(crate) obs_dim: usize,
+    pub(crate) action_dim: usize,
+    pub(crate) d_latent: usize,
+    pub(crate) d_model: usize,
+    pub(crate) d_head: usize,
+    pub(crate) memory: &'a MemoryConfig,
+}
+
+impl WindowNetShape<'_> {
+    fn encoder<B: Backend>(&self, device: &B::Device) -> Result<MemEnc<B>> {
+        MemEncConfig::new(self.obs_dim + self.action_dim, self.memory.clone())
+            .with_d_model(self.d_model)
+            .init(device)
+    }
+
+    fn pre_z<B: Backend>(&self, device: &B::Device) -> Pre<B> {
+        PreConfig::new(self.obs_dim + self.d_latent)
+            .with_d_output(self.d_model)
+            .init(device)
+    }
+
+    fn head<B: Backend>(&self, out: usize, tanh: bool, device: &B::Device) -> Head<B> {
+        HeadConfig::new(2 * self.d_model, out)
+            .with_d_hidden(self.d_head)
+            .with_tanh(tanh)
+            .init::<B>(device)
+    }
+
+    /// F (or ψ): memory encoder, z-branch, two heads to `d`.
+    pub(crate) fn forward_net<B: Backend>(&self, device: &B::Device) -> Result<ForwardNet<B>> {
+        Ok(ForwardNet {
+            enc: self.encoder(device)?,
+            pre_z: self.pre_z(device),
+            heads: vec![
+                self.head(self.d_latent, false, device),
+                self.head(self.d_latent, false, device),
+            ],
+        })
+    }
+
+    /// π: memory encoder, z-branch, a tanh head to `n_a`.
+    pub(crate) fn actor_net<B: Backend>(&self, device: &B::Device) -> Result<ActorNet<B>> {
+        Ok(ActorNet {
+            enc: self.encoder(device)?,
+            pre_z: self.pre_z(device),
+            head: self.head(self.action_dim, true, device),
+        })
+    }
+}
+
 impl FbConfig {
     fn check(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidConfig(m));
@@ -186,16 +239,16 @@ impl FbConfig {
         Ok(())
     }
 
-    fn encoder<B: Backend>(&self, device: &B::Device) -> Result<MemEnc<B>> {
-        MemEncConfig::new(self.obs_dim + self.action_dim, self.memory.clone())
-            .with_d_model(self.d_model)
-            .init(device)
-    }
-
-    fn pre_z<B: Backend>(&self, device: &B::Device) -> Pre<B> {
-        PreConfig::new(self.obs_dim + self.d_latent)
-            .with_d_output(self.d_model)
-            .init(device)
+    /// The widths of F and π.
+    fn shape(&self) -> WindowNetShape<'_> {
+        WindowNetShape {
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
+            d_latent: self.d_latent,
+            d_model: self.d_model,
+            d_head: self.d_head,
+            memory: &self.memory,
+        }
     }
 
     /// Builds the networks and optimisers.
@@ -204,17 +257,7 @@ impl FbConfig {
     /// [`Error::InvalidConfig`] for impossible values.
     pub fn init<B: AutodiffBackend>(&self, device: &B::Device, seed: u64) -> Result<Fb<B>> {
         self.check()?;
-        let head = |out: usize, tanh: bool| {
-            HeadConfig::new(2 * self.d_model, out)
-                .with_d_hidden(self.d_head)
-                .with_tanh(tanh)
-                .init::<B>(device)
-        };
-        let f = ForwardNet {
-            enc: self.encoder(device)?,
-            pre_z: self.pre_z(device),
-            heads: vec![head(self.d_latent, false), head(self.d_latent, false)],
-        };
+        let f = self.shape().forward_net(device)?;
         let b = BNetConfig::new(self.goal_dim)
             .with_d_hidden(self.d_backward)
             .with_d_latent(self.d_latent)
@@ -222,11 +265,7 @@ impl FbConfig {
         let nets = FbNets { f, b };
         let actor = match self.discrete_actions {
             Some(_) => None,
-            None => Some(ActorNet {
-                enc: self.encoder(device)?,
-                pre_z: self.pre_z(device),
-                head: head(self.action_dim, true),
-            }),
+            None => Some(self.shape().actor_net(device)?),
         };
         let adam = || {
             let c = AdamConfig::new().with_epsilon(1e-8);
@@ -283,7 +322,7 @@ pub fn shift_in<B: Backend>(a: Tensor<B, 3>, new: Tensor<B, 2>) -> Tensor<B, 3> 
 }
 
 /// `Σ_k F_kᵀ z` row-wise: `[N, d] · [N, d] → [N, 1]`.
-fn q_of<B: Backend>(f: Tensor<B, 2>, z: Tensor<B, 2>) -> Tensor<B, 2> {
+pub(crate) fn q_of<B: Backend>(f: Tensor<B, 2>, z: Tensor<B, 2>) -> Tensor<B, 2> {
     (f * z).sum_dim(1)
 }
 
@@ -451,7 +490,6 @@ impl<B: AutodiffBackend> Fb<B> {
         }
         Ok(())
     }
-
 }
 
 impl<B: AutodiffBackend> Agent<B> for Fb<B> {
@@ -531,7 +569,7 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
 
 /// F of every candidate action substituted last into the critic window: returns `[k, N, d]`
 /// for each head.
-fn candidates_forward<B: Backend>(
+pub(crate) fn candidates_forward<B: Backend>(
     f: &ForwardNet<B>,
     o: Tensor<B, 3>,
     a: Tensor<B, 3>,
@@ -569,13 +607,26 @@ pub struct FbPolicy<B: Backend> {
 }
 
 impl<B: Backend> FbPolicy<B> {
+    /// A policy from its parts (HILP's policy has the same wiring with ψ in place of F).
+    pub(crate) fn from_parts(
+        actor: Option<ActorNet<B>>,
+        f: ForwardNet<B>,
+        discrete_actions: Option<usize>,
+    ) -> Self {
+        FbPolicy {
+            actor,
+            f,
+            discrete_actions,
+        }
+    }
+
     /// Number of discrete actions, if discrete.
     pub fn discrete_actions(&self) -> Option<usize> {
         self.discrete_actions
     }
 }
 
-fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
+pub(crate) fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
     z.ok_or_else(|| Error::InvalidConfig("a foundation policy acts on a task vector z".into()))
 }
 

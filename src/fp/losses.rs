@@ -1,6 +1,7 @@
 //! The losses and closed-form inferences of FB and HILP, written as the spec writes them
 //! (`algorithms.md` §5.2, §7, §8), as free functions so they can be checked by hand.
 
+use crate::{Error, Result};
 use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
 
@@ -66,25 +67,160 @@ pub fn fb_infer_z<B: Backend>(b: Tensor<B, 2>, r: Tensor<B, 2>) -> Tensor<B, 2> 
     sphere_normalize((b * r).mean_dim(0))
 }
 
+/// Reads a tensor to the host as `f32`.
+fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>, what: &str) -> Result<Vec<f32>> {
+    t.into_data()
+        .convert::<f32>()
+        .into_vec()
+        .map_err(|e| Error::BadInput(format!("could not read {what} to the host: {e:?}")))
+}
+
 /// HILP's least-squares z-inference (§7.3): `z = argmin ‖Φ z − r‖²` with `phi: [n, d]` and
-/// `r: [n, 1]`, solved through the normal equations `(ΦᵀΦ + εI) z = Φᵀr` (ε = 1e-6·trace/d for
+/// `r: [n, 1]`, solved through the normal equations `(ΦᵀΦ + εI) z = Φᵀr` (ε = 1e-9·trace/d for
 /// conditioning) on the CPU in f64, then `z ← √d·z/‖z‖`. Returns `[1, d]`.
-pub fn hilp_infer_z<B: Backend>(phi: Tensor<B, 2>, r: Tensor<B, 2>) -> Tensor<B, 2> {
+///
+/// # Errors
+/// [`Error::Shape`] when `r` is not `[n, 1]`; [`Error::BadInput`] when a tensor cannot be read
+/// to the host.
+pub fn hilp_infer_z<B: Backend>(phi: Tensor<B, 2>, r: Tensor<B, 2>) -> Result<Tensor<B, 2>> {
     let [n, d] = phi.dims();
+    if r.dims() != [n, 1] {
+        return Err(Error::Shape {
+            what: "HILP z-inference rewards".into(),
+            expected: format!("[{n}, 1]"),
+            got: format!("{:?}", r.dims()),
+        });
+    }
     let device = phi.device();
-    let p: Vec<f32> = phi
-        .into_data()
-        .convert::<f32>()
-        .into_vec()
-        .unwrap_or_default();
-    let rv: Vec<f32> = r
-        .into_data()
-        .convert::<f32>()
-        .into_vec()
-        .unwrap_or_default();
+    let p = host_f32(phi, "HILP features")?;
+    let rv = host_f32(r, "HILP rewards")?;
     let z = least_squares(&p, &rv, n, d);
     let t = Tensor::<B, 1>::from_floats(z.as_slice(), &device).reshape([1, d]);
-    sphere_normalize(t)
+    Ok(sphere_normalize(t))
+}
+
+/// HILP's goal-conditioned value (§7.1): `V(s, g) = −sqrt(max(‖φ(s) − φ(g)‖², 1e−6))` for
+/// `phi_s: [N, d]`, `phi_g: [N, d]`. Returns `[N, 1]`.
+pub fn hilp_value<B: Backend>(phi_s: Tensor<B, 2>, phi_g: Tensor<B, 2>) -> Tensor<B, 2> {
+    (phi_s - phi_g)
+        .powi_scalar(2)
+        .sum_dim(1)
+        .clamp_min(1e-6)
+        .sqrt()
+        .neg()
+}
+
+/// HILP's goal reward and continuation mask (§7.1) for states `s: [N, n_g]` and goals
+/// `g: [N, n_g]`: `r = 1[‖s − g‖ < 1e−6] − 1` and `m = 1 − 1[‖s − g‖ < 1e−6]`, each `[N, 1]`.
+pub fn hilp_goal_reward<B: Backend>(
+    s: Tensor<B, 2>,
+    g: Tensor<B, 2>,
+) -> (Tensor<B, 2>, Tensor<B, 2>) {
+    // ‖s − g‖ < 1e-6 ⇔ ‖s − g‖² < 1e-12.
+    let at_goal = (s - g).powi_scalar(2).sum_dim(1).lower_elem(1e-12).float();
+    let mask = at_goal.clone().neg().add_scalar(1.0);
+    (at_goal.sub_scalar(1.0), mask)
+}
+
+/// HILP's expectile value loss of the two φ nets (§7.1), all inputs `[N, 1]`:
+///
+/// - `v`: online values `V_k(s, g)`; `v_target`: target values `V̄_k(s, g)`;
+///   `v_target_next`: target values `V̄_k(s', g)` (both without gradient);
+/// - `reward`, `mask`: from [`hilp_goal_reward`]; `gamma`: γ_φ; `expectile`: τ_e.
+///
+/// `q = r + γ·m·min(V̄1(s', g), V̄2(s', g))`, `adv = q − ½(V̄1(s, g) + V̄2(s, g))`,
+/// `q_k = r + γ·m·V̄_k(s', g)`, `L = Σ_k mean_i w_i·(q_k,i − V_k,i)²` with `w_i = τ_e` if
+/// `adv_i ≥ 0`, else `1 − τ_e`. Returns `[1]`.
+pub fn hilp_value_loss<B: Backend>(
+    v: [Tensor<B, 2>; 2],
+    v_target: [Tensor<B, 2>; 2],
+    v_target_next: [Tensor<B, 2>; 2],
+    reward: Tensor<B, 2>,
+    mask: Tensor<B, 2>,
+    gamma: f64,
+    expectile: f64,
+) -> Tensor<B, 1> {
+    let [vn1, vn2] = v_target_next;
+    let [vt1, vt2] = v_target;
+    let gm = mask.mul_scalar(gamma);
+    let q = reward.clone() + gm.clone() * vn1.clone().min_pair(vn2.clone());
+    let adv = q - (vt1 + vt2).mul_scalar(0.5);
+    let w = adv
+        .greater_equal_elem(0.0)
+        .float()
+        .mul_scalar(2.0 * expectile - 1.0)
+        .add_scalar(1.0 - expectile);
+    let [v1, v2] = v;
+    let q1 = reward.clone() + gm.clone() * vn1;
+    let q2 = reward + gm * vn2;
+    let l1 = (w.clone() * (q1 - v1).powi_scalar(2)).mean();
+    let l2 = (w * (q2 - v2).powi_scalar(2)).mean();
+    l1 + l2
+}
+
+/// The Moore–Penrose pseudo-inverse of a symmetric `d × d` matrix `a` (row-major, f64), by
+/// cyclic Jacobi eigen-decomposition `a = V Λ Vᵀ`, `a⁺ = V Λ⁺ Vᵀ`; eigenvalues with
+/// `|λ| ≤ rtol·max|λ|` count as zero (`rtol = d·ε_f32`, PyTorch's `pinv` default for f32
+/// inputs).
+pub fn pinv_sym(a: &[f64], d: usize) -> Vec<f64> {
+    let mut m = a.to_vec();
+    let mut v = vec![0.0f64; d * d];
+    for i in 0..d {
+        v[i * d + i] = 1.0;
+    }
+    for _sweep in 0..60 {
+        let off: f64 = (0..d)
+            .flat_map(|i| (0..d).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| m[i * d + j] * m[i * d + j])
+            .sum();
+        let diag: f64 = (0..d).map(|i| m[i * d + i] * m[i * d + i]).sum();
+        if off <= 1e-30 * diag.max(1e-300) {
+            break;
+        }
+        for p in 0..d {
+            for q in p + 1..d {
+                let apq = m[p * d + q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (m[q * d + q] - m[p * d + p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                // m ← Jᵀ m J, v ← v J for the rotation J in the (p, q) plane.
+                for k in 0..d {
+                    let (mkp, mkq) = (m[k * d + p], m[k * d + q]);
+                    m[k * d + p] = c * mkp - s * mkq;
+                    m[k * d + q] = s * mkp + c * mkq;
+                }
+                for k in 0..d {
+                    let (mpk, mqk) = (m[p * d + k], m[q * d + k]);
+                    m[p * d + k] = c * mpk - s * mqk;
+                    m[q * d + k] = s * mpk + c * mqk;
+                }
+                for k in 0..d {
+                    let (vkp, vkq) = (v[k * d + p], v[k * d + q]);
+                    v[k * d + p] = c * vkp - s * vkq;
+                    v[k * d + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    let lam: Vec<f64> = (0..d).map(|i| m[i * d + i]).collect();
+    let top = lam.iter().fold(0.0f64, |x, l| x.max(l.abs()));
+    let cut = d as f64 * f32::EPSILON as f64 * top;
+    let inv: Vec<f64> = lam
+        .iter()
+        .map(|&l| if l.abs() > cut { 1.0 / l } else { 0.0 })
+        .collect();
+    let mut out = vec![0.0f64; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            out[i * d + j] = (0..d).map(|k| v[i * d + k] * inv[k] * v[j * d + k]).sum();
+        }
+    }
+    out
 }
 
 /// Solves `min ‖A z − r‖²` for `A: [n, d]` row-major by Cholesky on the regularised normal

@@ -19,6 +19,7 @@ pub mod checkpoint;
 pub mod codec;
 pub mod encoder;
 pub mod fb;
+pub mod hilp;
 pub mod losses;
 pub mod nets;
 pub mod polyak;

@@ -139,6 +139,57 @@ impl<B: Backend> BNet<B> {
     }
 }
 
+/// HILP's Hilbert representation `φ(n_g → d)` (`algorithms.md` §7.1): Linear(n_g, w) →
+/// LayerNorm → tanh → Linear(w, w) → ReLU → Linear(w, d), i.e. [`Pre`] + Linear, optionally
+/// L2-normalised to radius √d (the authors' code; original HILP does not normalise).
+#[derive(Module, Debug)]
+pub struct PhiNet<B: Backend> {
+    pre: Pre<B>,
+    out: Linear<B>,
+    normalize: bool,
+}
+
+/// Config of [`PhiNet`].
+#[derive(Config, Debug)]
+pub struct PhiNetConfig {
+    /// Goal width `n_g`.
+    pub d_goal: usize,
+    /// Hidden width; the paper: 512.
+    #[config(default = 512)]
+    pub d_hidden: usize,
+    /// Latent dimension `d`; the paper: 50.
+    #[config(default = 50)]
+    pub d_latent: usize,
+    /// Scale every output row to norm √d (the authors' code).
+    #[config(default = true)]
+    pub normalize: bool,
+}
+
+impl PhiNetConfig {
+    /// Builds the module.
+    pub fn init<B: Backend>(&self, device: &B::Device) -> PhiNet<B> {
+        PhiNet {
+            pre: PreConfig::new(self.d_goal)
+                .with_d_output(self.d_hidden)
+                .init(device),
+            out: LinearConfig::new(self.d_hidden, self.d_latent).init(device),
+            normalize: self.normalize,
+        }
+    }
+}
+
+impl<B: Backend> PhiNet<B> {
+    /// `g: [N, n_g] → φ(g): [N, d]`.
+    pub fn forward(&self, g: Tensor<B, 2>) -> Tensor<B, 2> {
+        let x = self.out.forward(self.pre.forward(g));
+        if self.normalize {
+            sphere_normalize(x)
+        } else {
+            x
+        }
+    }
+}
+
 /// The TD3-style smoothed policy sample (§3): `a = clamp(μ + clamp(σ·ε, −c, c), −1+1e−6,
 /// 1−1e−6)` with `ε ~ N(0, I)`; the outer clamp is straight-through, so `∂a/∂μ = I`.
 ///
