@@ -184,7 +184,7 @@ fn agent_infers_z_by_least_squares_on_features_and_goal_z() {
         Err(fpmem::Error::Shape { .. })
     ));
     // goal_z = √d·normalise(ϕ(goal) − ϕ(current)).
-    let (goal, cur) = (g.clone().slice([0..1]), g.clone().slice([1..2]));
+    let (goal, cur) = (g.clone().narrow(0, 0, 1), g.clone().narrow(0, 1, 1));
     let zg = vec2(agent.goal_z(goal.clone(), cur.clone()).unwrap());
     let diff = agent.features(goal.clone()) - agent.features(cur);
     let expect = vec2(sphere_normalize(diff));
@@ -287,7 +287,6 @@ fn phi_loss_decreases_on_a_tiny_dataset() {
         assert!(l.is_finite());
         losses.push(l);
     }
-    eprintln!("phi losses: {losses:?}");
     let first: f64 = losses[..10].iter().sum::<f64>() / 10.0;
     let last: f64 = losses[90..].iter().sum::<f64>() / 10.0;
     assert!(last < 0.8 * first, "φ loss {first} → {last}: {losses:?}");

@@ -9,7 +9,8 @@
 //! - [`Dataset`]: every episode file under a directory, with clear errors for bad files;
 //!   [`DatasetInfo`] summarises one (for `fpmem dataset info`).
 //! - [`WindowSampler`]: batches of history windows `[N, L, n_o]` / `[N, L, n_a]` with goals,
-//!   discounts and positions (`algorithms.md` §2.2), and the frame-stack view; as CPU vectors
+//!   discounts and positions (`algorithms.md` §2.2), optionally HILP's future goals
+//!   ([`FutureGoals`], §7.1), and the frame-stack view; as CPU vectors
 //!   ([`WindowBatch`], [`FrameStackBatch`]) or Burn tensors ([`TensorBatch`],
 //!   [`FrameStackTensorBatch`]).
 //!

@@ -86,7 +86,10 @@ pub enum EpisodeWeighting {
 ///    draw of `(episode, t)` with the sampler's episode weighting, its observation `o_t`).
 ///
 /// Overall fractions: `p_random` random, `p_current` current (for `p_random < 1`), the rest
-/// future goals.
+/// future goals. Only the window view ([`WindowSampler::sample_into`]) fills them; the
+/// frame-stack view has none yet. The draws use the sampler's generator after each item's
+/// `(episode, t)` draw, so a configured sampler's other fields differ from an unconfigured one's
+/// for the same seed (an unconfigured sampler's stream is unchanged).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FutureGoals {
     /// Success probability of the geometric offset (`1 − γ_goal`; 0.01 ⇔ γ_goal = 0.99).

@@ -626,7 +626,7 @@ impl<B: Backend> FbPolicy<B> {
     }
 }
 
-pub(crate) fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
+fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
     z.ok_or_else(|| Error::InvalidConfig("a foundation policy acts on a task vector z".into()))
 }
 

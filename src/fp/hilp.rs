@@ -183,7 +183,7 @@ impl HilpConfig {
         if !(self.lr_psi > 0.0 && self.lr_phi > 0.0 && self.lr_actor > 0.0) {
             return bad("learning rates must be > 0".into());
         }
-        if !(self.boltzmann_temperature > 0.0) {
+        if self.boltzmann_temperature.is_nan() || self.boltzmann_temperature <= 0.0 {
             return bad("the Boltzmann temperature must be > 0".into());
         }
         Ok(())
