@@ -12,7 +12,8 @@
 //! - [`memory`]: memory models (trait `MemoryModel`).
 //! - [`data`]: offline episodes, the ExORL `.npz` layout, datasets and the window sampler.
 //! - [`eval`]: metrics (IQM, mean ± std, MMER).
-//! - [`fp`], [`baselines`]: foundation policies and baselines (filled by later work).
+//! - [`fp`]: foundation policies and their building blocks; [`baselines`]: the supervised
+//!   TD3-GRU baseline.
 
 pub mod baselines;
 pub mod cli;
