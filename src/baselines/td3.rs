@@ -576,6 +576,11 @@ impl<B: AutodiffBackend> Agent<B> for Td3<B> {
     fn device(&self) -> &B::Device {
         &self.device
     }
+
+    fn parameters_finite(&self) -> bool {
+        checkpoint::all_finite(&self.critic)
+            && self.actor.as_ref().is_none_or(checkpoint::all_finite)
+    }
 }
 
 /// [`checkpoint::load_module`], with Burn's panic on a record of another structure (a `Vec`

@@ -51,13 +51,21 @@ pub fn load_module<B: Backend, M: Module<B>>(
         });
     }
     let expected = shapes(&module);
-    let loaded =
-        module
-            .load_file(&path, &recorder(), device)
-            .map_err(|e| Error::BadCheckpoint {
-                path: path.clone(),
-                reason: format!("does not match this architecture or is corrupt: {e}"),
-            })?;
+    // Burn panics (instead of erring) on a record whose module structure differs, e.g. a
+    // `Vec` of modules of another length; turn that into an error too.
+    let load = std::panic::AssertUnwindSafe(|| module.load_file(&path, &recorder(), device));
+    let loaded = match std::panic::catch_unwind(load) {
+        Ok(r) => r.map_err(|e| Error::BadCheckpoint {
+            path: path.clone(),
+            reason: format!("does not match this architecture or is corrupt: {e}"),
+        })?,
+        Err(_) => {
+            return Err(Error::BadCheckpoint {
+                path,
+                reason: "comes from another architecture (its module structure differs)".into(),
+            });
+        }
+    };
     // Burn's records do not check parameter shapes on load; a checkpoint of another
     // architecture would silently replace them.
     let got = shapes(&loaded);

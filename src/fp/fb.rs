@@ -267,6 +267,12 @@ impl FbConfig {
             Some(_) => None,
             None => Some(self.shape().actor_net(device)?),
         };
+        // Burn initialises parameters lazily, and a clone of a not-yet-initialised parameter
+        // draws its own values: materialise the actor now, or `save` (which clones) would
+        // write an untrained actor other than the one `policy` acts with.
+        if let Some(actor) = &actor {
+            let _ = super::checkpoint::shapes(actor);
+        }
         let adam = || {
             let c = AdamConfig::new().with_epsilon(1e-8);
             match self.grad_clamp {

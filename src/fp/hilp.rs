@@ -223,6 +223,11 @@ impl HilpConfig {
             Some(_) => None,
             None => Some(self.shape().actor_net(device)?),
         };
+        // Materialise lazily initialised parameters (see `FbConfig::init`).
+        if let Some(actor) = &actor {
+            let _ = super::checkpoint::shapes(actor);
+        }
+        let _ = super::checkpoint::shapes(&phi);
         let adam = || {
             let c = AdamConfig::new().with_epsilon(1e-8);
             match self.grad_clamp {
@@ -631,6 +636,12 @@ impl<B: AutodiffBackend> Agent<B> for Hilp<B> {
 
     fn device(&self) -> &B::Device {
         &self.device
+    }
+
+    fn parameters_finite(&self) -> bool {
+        super::checkpoint::all_finite(&self.phi)
+            && super::checkpoint::all_finite(&self.psi)
+            && self.actor.as_ref().is_none_or(super::checkpoint::all_finite)
     }
 }
 

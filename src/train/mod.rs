@@ -27,7 +27,10 @@ use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
+use crate::baselines::td3::Td3Config;
+use crate::data::FutureGoals;
 use crate::fp::fb::FbConfig;
+use crate::fp::hilp::HilpConfig;
 use crate::{Error, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::{Tensor, TensorData};
@@ -104,6 +107,43 @@ pub fn fb_config(cfg: &TrainConfig, codec: &IoCodec) -> FbConfig {
     .with_lr_actor(cfg.lr_actor)
     .with_tau(cfg.tau)
     .with_grad_clamp(grad_clamp(cfg))
+}
+
+/// The HILP configuration a training configuration implies (§7; φ's learning rate is 5× the
+/// ψ rate, the authors' `lr_coef`).
+pub fn hilp_config(cfg: &TrainConfig, codec: &IoCodec) -> HilpConfig {
+    HilpConfig::new(
+        codec.obs_width(),
+        codec.action_width(),
+        codec.obs_width(),
+        cfg.memory_config(),
+    )
+    .with_discrete_actions(codec.discrete_actions())
+    .with_d_latent(cfg.d_latent)
+    .with_d_model(cfg.d_model)
+    .with_d_head(cfg.d_head)
+    .with_d_phi(cfg.d_backward)
+    .with_lr_psi(cfg.lr_fb)
+    .with_lr_phi(5.0 * cfg.lr_fb)
+    .with_lr_actor(cfg.lr_actor)
+    .with_tau(cfg.tau)
+    .with_grad_clamp(grad_clamp(cfg))
+}
+
+/// The TD3 configuration a training configuration implies (§10; critic learning rate =
+/// `lr_fb`).
+pub fn td3_config(cfg: &TrainConfig, codec: &IoCodec) -> Td3Config {
+    Td3Config::new(
+        codec.obs_width(),
+        codec.action_width(),
+        cfg.memory_config(),
+    )
+    .with_discrete_actions(codec.discrete_actions())
+    .with_d_model(cfg.d_model)
+    .with_d_head(cfg.d_head)
+    .with_lr_critic(cfg.lr_fb)
+    .with_lr_actor(cfg.lr_actor)
+    .with_tau(cfg.tau)
 }
 
 /// FB-M / HILP-M clamp every gradient element to ±1; the stack baselines do not (§13.1).
@@ -327,10 +367,8 @@ pub fn with_agent<B: AutodiffBackend, T: AgentTask<B>>(
 ) -> Result<T::Output> {
     match cfg.agent {
         AgentKind::Fb => task.run(fb_config(cfg, codec).init::<B>(device, seed)?),
-        AgentKind::Hilp | AgentKind::Td3 => Err(Error::InvalidConfig(format!(
-            "agent `{}` is not available in this build",
-            cfg.agent.name()
-        ))),
+        AgentKind::Hilp => task.run(hilp_config(cfg, codec).init::<B>(device, seed)?),
+        AgentKind::Td3 => task.run(td3_config(cfg, codec).init::<B>(device, seed)?),
     }
 }
 
@@ -447,6 +485,10 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
         .with_window(cfg.window)
         .with_gamma(cfg.gamma)
         .with_padding(cfg.padding.into());
+    let sampler_cfg = match cfg.agent {
+        AgentKind::Hilp => sampler_cfg.with_future_goals(FutureGoals::default()),
+        _ => sampler_cfg,
+    };
     let sampler_seed = cfg.seed ^ start.wrapping_mul(0xD1B5_4A32_D192_ED03);
     let mut sampler = WindowSampler::new(ds, sampler_cfg, sampler_seed)?;
     let mut batch = sampler.sample();
