@@ -85,6 +85,15 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A run directory, or one of its files (`config.toml`, `evals.jsonl`), that cannot be read
+    /// as a training run (`fpmem report`).
+    #[error("bad run {}: {reason}", path.display())]
+    BadRun {
+        /// The directory or file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A loss or metric became NaN or infinite during training.
     #[error("non-finite {what} at step {step}: {value}; the last good checkpoint is kept")]
     NonFinite {

@@ -12,6 +12,7 @@
 //! - [`memory`]: memory models (trait `MemoryModel`).
 //! - [`data`]: offline episodes, the ExORL `.npz` layout, datasets and the window sampler.
 //! - [`eval`]: metrics (IQM, mean ± std, MMER).
+//! - [`report`]: the MMER table (Table 4) and learning curves from run directories.
 //! - [`fp`], [`baselines`]: foundation policies and baselines (filled by later work).
 
 pub mod baselines;
@@ -22,6 +23,7 @@ pub mod error;
 pub mod eval;
 pub mod fp;
 pub mod memory;
+pub mod report;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -7,6 +7,7 @@ pub mod dataset;
 pub mod env;
 pub mod progress;
 pub mod quickstart;
+pub mod report;
 pub mod selftest;
 pub mod train;
 
@@ -45,6 +46,9 @@ pub enum Command {
     /// Datasets: info.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
+    /// The MMER table (the paper's Table 4, markdown and CSV) and learning curves (PNG) from
+    /// training run directories.
+    Report(report::ReportArgs),
 }
 
 /// Parses `std::env::args`, runs the command, and returns the exit code.
@@ -58,6 +62,7 @@ pub fn main() -> i32 {
         Command::Selftest(args) => selftest::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Report(args) => report::run(args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,63 @@
+//! `fpmem report`: the MMER table (the paper's Table 4) and learning curves from training run
+//! directories.
+
+use super::CliResult;
+use crate::report::{load_runs, write_report};
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `fpmem report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Run directories (holding `config.toml` and `evals.jsonl`), or folders above them: run
+    /// directories are found recursively.
+    #[arg(required = true, value_name = "RUN_DIRS")]
+    pub run_dirs: Vec<PathBuf>,
+    /// Output directory for `table.md`, `table.csv` and `curves.png`.
+    #[arg(long, default_value = "report")]
+    pub out: PathBuf,
+    /// Only checkpoints at learning steps ≤ this count (the paper: the first 500k steps).
+    #[arg(long, default_value_t = 500_000)]
+    pub max_step: u64,
+    /// Count every checkpoint, whatever its step (overrides `--max-step`).
+    #[arg(long)]
+    pub all_steps: bool,
+}
+
+/// Runs `fpmem report`: writes the files, prints the markdown table on stdout and notes on
+/// stderr.
+pub fn run(args: ReportArgs) -> CliResult {
+    let runs = load_runs(&args.run_dirs)?;
+    let max_step = (!args.all_steps).then_some(args.max_step);
+    let envs: std::collections::BTreeSet<_> = runs.iter().map(|r| r.env_label()).collect();
+    let methods: std::collections::BTreeSet<_> = runs.iter().map(|r| r.method()).collect();
+    eprintln!(
+        "fpmem report: {} runs, {} environments, {} methods",
+        runs.len(),
+        envs.len(),
+        methods.len()
+    );
+    for r in runs.iter().filter(|r| !r.has_evals_file) {
+        eprintln!("note: {} has no evals.jsonl", r.dir.display());
+    }
+    let files = write_report(&runs, &args.out, max_step)?;
+    for n in &files.table.notes {
+        eprintln!("note: {n}");
+    }
+    match &files.curves.font {
+        Some(f) => eprintln!("curves: text drawn with {}", f.display()),
+        None => eprintln!(
+            "curves: no TrueType font found (set FPMEM_FONT to a .ttf file); the plot has no text"
+        ),
+    }
+    eprintln!(
+        "wrote {}, {}, {} ({}×{} px)",
+        files.table_md.display(),
+        files.table_csv.display(),
+        files.curves_png.display(),
+        files.curves.width,
+        files.curves.height
+    );
+    print!("{}", files.table.to_markdown());
+    Ok(0)
+}

@@ -1,0 +1,478 @@
+//! Learning curves as a PNG: one panel per environment, x = learning step, y = checkpoint IQM,
+//! one line per method = mean over seeds, a shaded band of ± one std across seeds.
+//!
+//! Pure Rust: `plotters` draws into an RGB buffer, the `png` crate encodes it, and the file is
+//! written atomically. Text (title, axis labels, tick labels, legend) is drawn with a TrueType
+//! font found on disk at run time ([`system_font`]); when none is found the plot is drawn
+//! without any text and [`CurvesInfo::font`] is `None`.
+
+use super::runs::{Run, env_rank, method_display, method_rank};
+use crate::eval::mean_std;
+use crate::{Error, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// How text is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TextMode {
+    /// Use a system font if one is found ([`system_font`]), else draw without text.
+    #[default]
+    Auto,
+    /// Draw without text.
+    Off,
+}
+
+/// Layout of the figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurveOptions {
+    /// Width of one panel in pixels.
+    pub panel_width: u32,
+    /// Height of one panel in pixels.
+    pub panel_height: u32,
+    /// Panels per row at most.
+    pub max_columns: u32,
+    /// Height of the title strip above the panels.
+    pub title_height: u32,
+    /// Only plot checkpoints at steps ≤ this (`None`: all).
+    pub max_step: Option<u64>,
+    /// Text drawing.
+    pub text: TextMode,
+}
+
+impl Default for CurveOptions {
+    /// 640 × 420 panels, at most 3 per row, a 40-pixel title strip, all steps, text if a
+    /// font is found.
+    fn default() -> Self {
+        CurveOptions {
+            panel_width: 640,
+            panel_height: 420,
+            max_columns: 3,
+            title_height: 40,
+            max_step: None,
+            text: TextMode::Auto,
+        }
+    }
+}
+
+impl CurveOptions {
+    /// The image size for `panels` panels: `columns · panel_width` ×
+    /// `title_height + rows · panel_height`, with `columns = min(panels, max_columns)`.
+    pub fn image_size(&self, panels: usize) -> (u32, u32) {
+        let panels = panels.max(1) as u32;
+        let cols = panels.min(self.max_columns.max(1));
+        let rows = panels.div_ceil(cols);
+        (
+            cols * self.panel_width,
+            self.title_height + rows * self.panel_height,
+        )
+    }
+}
+
+/// What [`plot_curves`] drew.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvesInfo {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Panels (environments).
+    pub panels: usize,
+    /// The font file text was drawn with; `None` when the plot has no text.
+    pub font: Option<PathBuf>,
+}
+
+/// The registered font family name.
+const FAMILY: &str = "fpmem-report-sans";
+
+/// Finds a TrueType/OpenType font on this machine and registers it with plotters (once per
+/// process). Looks at `$FPMEM_FONT`, then common sans-serif paths (DejaVu, Liberation, Noto,
+/// Arial), then any `.ttf`/`.otf` under the usual font directories. `None` when nothing
+/// loads.
+pub fn system_font() -> Option<&'static Path> {
+    static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        font_candidates()
+            .into_iter()
+            .find(|p| register(p).is_some())
+    })
+    .as_deref()
+}
+
+fn register(path: &Path) -> Option<()> {
+    let bytes = std::fs::read(path).ok()?;
+    // plotters keeps fonts for the life of the process; it needs `'static` bytes.
+    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    plotters::style::register_font(FAMILY, FontStyle::Normal, bytes).ok()
+}
+
+fn font_candidates() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Some(p) = std::env::var_os("FPMEM_FONT") {
+        out.push(PathBuf::from(p));
+    }
+    for p in [
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/TTF/DejaVuSans.ttf",
+        "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
+        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+        "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+        "/usr/share/fonts/truetype/noto/NotoSans-Regular.ttf",
+        "/usr/share/fonts/noto/NotoSans-Regular.ttf",
+        "/System/Library/Fonts/Supplemental/Arial.ttf",
+        "/Library/Fonts/Arial.ttf",
+        "C:\\Windows\\Fonts\\arial.ttf",
+    ] {
+        let p = PathBuf::from(p);
+        if p.is_file() {
+            out.push(p);
+        }
+    }
+    let mut roots = vec![
+        PathBuf::from("/usr/share/fonts"),
+        PathBuf::from("/usr/local/share/fonts"),
+    ];
+    if let Some(home) = std::env::var_os("HOME") {
+        let home = PathBuf::from(home);
+        roots.push(home.join(".local/share/fonts"));
+        roots.push(home.join(".fonts"));
+    }
+    let mut found = Vec::new();
+    for root in roots {
+        scan_fonts(&root, 0, &mut found);
+    }
+    // Plain sans-serif faces first, then the rest; by path within each group.
+    found.sort_by_key(|p| {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().to_lowercase())
+            .unwrap_or_default();
+        let plain = name.contains("sans")
+            && !["bold", "italic", "oblique", "mono", "condensed", "light"]
+                .iter()
+                .any(|w| name.contains(w));
+        (!plain, p.clone())
+    });
+    out.extend(found);
+    out
+}
+
+fn scan_fonts(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
+    if depth > 6 {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Ok(ft) = entry.file_type() else { continue };
+        if ft.is_dir() {
+            scan_fonts(&path, depth + 1, out);
+        } else {
+            let ext = path
+                .extension()
+                .map(|e| e.to_string_lossy().to_lowercase())
+                .unwrap_or_default();
+            if ext == "ttf" || ext == "otf" {
+                out.push(path);
+            }
+        }
+    }
+}
+
+/// One method's curve on one environment: per checkpoint step, mean and std over the seeds
+/// that have an evaluation at that step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curve {
+    /// The method as the paper spells it.
+    pub method: String,
+    /// `(step, mean, std, seeds)` in step order.
+    pub points: Vec<(u64, f64, f64, usize)>,
+}
+
+/// The curves of every environment: `(environment label, curves in column order)`, in the
+/// paper's row order. Seeds whose checkpoints differ are averaged per step over the seeds that
+/// have that step.
+///
+/// # Errors
+/// Only when a metric cannot be computed (a NaN checkpoint score).
+pub fn curves(runs: &[Run], max_step: Option<u64>) -> Result<Vec<(String, Vec<Curve>)>> {
+    /// (rank in the paper's order, name).
+    type Key = (usize, String);
+    /// The method's display name and its checkpoint IQMs by step over seeds.
+    type Steps = (String, BTreeMap<u64, Vec<f64>>);
+    let mut by_env: BTreeMap<Key, BTreeMap<Key, Steps>> = BTreeMap::new();
+    for run in runs {
+        let methods = by_env
+            .entry((env_rank(&run.config.env), run.env_label()))
+            .or_default();
+        let (_, steps) = methods
+            .entry((method_rank(&run.config), run.method()))
+            .or_insert_with(|| {
+                (
+                    method_display(run.config.agent, run.config.memory),
+                    BTreeMap::new(),
+                )
+            });
+        for e in &run.evals {
+            if max_step.is_none_or(|m| e.step <= m) {
+                steps.entry(e.step).or_default().push(e.iqm);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for ((_, env), methods) in by_env {
+        let mut curves = Vec::new();
+        for (_, (method, steps)) in methods {
+            let mut points = Vec::with_capacity(steps.len());
+            for (step, values) in steps {
+                let m = mean_std(&values)?;
+                points.push((step, m.mean, m.std, m.n));
+            }
+            curves.push(Curve { method, points });
+        }
+        out.push((env, curves));
+    }
+    Ok(out)
+}
+
+/// [`plot_curves_with`] with [`CurveOptions::default`].
+pub fn plot_curves(runs: &[Run], out_png: &Path) -> Result<CurvesInfo> {
+    plot_curves_with(runs, out_png, &CurveOptions::default())
+}
+
+/// Draws the learning curves of `runs` into the PNG file `out_png` (written atomically). The
+/// image is [`CurveOptions::image_size`] pixels for one panel per environment.
+///
+/// # Errors
+/// [`Error::BadInput`] when `runs` is empty; [`Error::Io`] (on `out_png`) when drawing,
+/// encoding or writing fails.
+pub fn plot_curves_with(runs: &[Run], out_png: &Path, opts: &CurveOptions) -> Result<CurvesInfo> {
+    if runs.is_empty() {
+        return Err(Error::BadInput("no runs to plot".into()));
+    }
+    if opts.panel_width < 50 || opts.panel_height < 50 {
+        return Err(Error::InvalidConfig(
+            "curve panels must be at least 50 × 50 pixels".into(),
+        ));
+    }
+    let data = curves(runs, opts.max_step)?;
+    // Colours by column so that a method has the same colour in every panel.
+    let mut methods: Vec<(usize, String, String)> = runs
+        .iter()
+        .map(|r| {
+            (
+                method_rank(&r.config),
+                r.method(),
+                method_display(r.config.agent, r.config.memory),
+            )
+        })
+        .collect();
+    methods.sort();
+    methods.dedup();
+    let colour_of = |display: &str| {
+        let i = methods
+            .iter()
+            .position(|m| m.2 == display)
+            .unwrap_or_default();
+        PALETTE[i % PALETTE.len()]
+    };
+
+    let font = match opts.text {
+        TextMode::Auto => system_font(),
+        TextMode::Off => None,
+    };
+    let (width, height) = opts.image_size(data.len());
+    let mut buf = vec![0u8; width as usize * height as usize * 3];
+    let draw_err = |e: String| {
+        Error::io(
+            out_png,
+            std::io::Error::other(format!("drawing the curves: {e}")),
+        )
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
+        let (title, body) = root.split_vertically(opts.title_height);
+        if font.is_some() {
+            let style =
+                TextStyle::from((FAMILY, 22).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
+            title
+                .draw_text(
+                    "Zero-shot learning curves: checkpoint IQM, mean ± std over seeds",
+                    &style,
+                    (width as i32 / 2, opts.title_height as i32 / 2),
+                )
+                .map_err(|e| draw_err(e.to_string()))?;
+        }
+        let cols = (data.len().max(1) as u32).min(opts.max_columns.max(1));
+        let rows = (data.len().max(1) as u32).div_ceil(cols);
+        let panels = body.split_evenly((rows as usize, cols as usize));
+        for ((env, curves), area) in data.iter().zip(panels.iter()) {
+            draw_panel(area, env, curves, font.is_some(), &colour_of).map_err(draw_err)?;
+        }
+        root.present().map_err(|e| draw_err(e.to_string()))?;
+    }
+    let mut png_bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut png_bytes, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| draw_err(format!("PNG encoding: {e}")))?;
+        w.write_image_data(&buf)
+            .map_err(|e| draw_err(format!("PNG encoding: {e}")))?;
+        w.finish()
+            .map_err(|e| draw_err(format!("PNG encoding: {e}")))?;
+    }
+    super::write_atomic_bytes(out_png, &png_bytes)?;
+    Ok(CurvesInfo {
+        width,
+        height,
+        panels: data.len(),
+        font: font.map(Path::to_path_buf),
+    })
+}
+
+/// Ten distinguishable colours (the usual categorical palette).
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+fn step_label(x: f64) -> String {
+    if x.abs() >= 1e6 {
+        format!("{}M", x / 1e6)
+    } else if x.abs() >= 1e3 {
+        format!("{}k", x / 1e3)
+    } else {
+        format!("{x}")
+    }
+}
+
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    env: &str,
+    curves: &[Curve],
+    text: bool,
+    colour_of: &dyn Fn(&str) -> RGBColor,
+) -> std::result::Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+    let pts = curves.iter().flat_map(|c| c.points.iter());
+    let x_max = pts.clone().map(|p| p.0).max().unwrap_or(1).max(1) as f64;
+    let (mut y_lo, mut y_hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (lo.min(p.1 - p.2), hi.max(p.1 + p.2))
+    });
+    if !(y_lo.is_finite() && y_hi.is_finite()) {
+        (y_lo, y_hi) = (0.0, 1.0);
+    }
+    let pad = if y_hi > y_lo {
+        0.05 * (y_hi - y_lo)
+    } else {
+        0.5
+    };
+    let (y_lo, y_hi) = (y_lo - pad, y_hi + pad);
+
+    let mut builder = ChartBuilder::on(area);
+    builder.margin(12);
+    if text {
+        builder
+            .caption(env, (FAMILY, 18).into_font())
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    } else {
+        builder.x_label_area_size(12).y_label_area_size(12);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0.0..x_max, y_lo..y_hi)
+        .map_err(e)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("learning step")
+            .y_desc("checkpoint IQM")
+            .x_label_formatter(&|x| step_label(*x))
+            .label_style((FAMILY, 13).into_font())
+            .axis_desc_style((FAMILY, 15).into_font())
+            .light_line_style(RGBColor(238, 238, 238))
+            .max_light_lines(4)
+            .draw()
+            .map_err(e)?;
+    } else {
+        // No font: a frame and a light grid instead of the labelled mesh.
+        let grid = RGBColor(225, 225, 225);
+        for i in 1..5 {
+            let x = x_max * i as f64 / 5.0;
+            let y = y_lo + (y_hi - y_lo) * i as f64 / 5.0;
+            chart
+                .draw_series([
+                    PathElement::new(vec![(x, y_lo), (x, y_hi)], grid),
+                    PathElement::new(vec![(0.0, y), (x_max, y)], grid),
+                ])
+                .map_err(e)?;
+        }
+        let frame = vec![
+            (0.0, y_lo),
+            (x_max, y_lo),
+            (x_max, y_hi),
+            (0.0, y_hi),
+            (0.0, y_lo),
+        ];
+        chart
+            .draw_series(std::iter::once(PathElement::new(frame, BLACK)))
+            .map_err(e)?;
+    }
+    for c in curves {
+        let colour = colour_of(&c.method);
+        if c.points.len() > 1 {
+            let mut band: Vec<(f64, f64)> =
+                c.points.iter().map(|p| (p.0 as f64, p.1 + p.2)).collect();
+            band.extend(c.points.iter().rev().map(|p| (p.0 as f64, p.1 - p.2)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    band,
+                    colour.mix(0.18).filled(),
+                )))
+                .map_err(e)?;
+        }
+        let line: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0 as f64, p.1)).collect();
+        let series = chart
+            .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
+            .map_err(e)?;
+        if text {
+            series.label(c.method.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        }
+        // Markers, so that single checkpoints show too.
+        chart
+            .draw_series(line.iter().map(|&p| Circle::new(p, 2, colour.filled())))
+            .map_err(e)?;
+    }
+    if text && !curves.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .label_font((FAMILY, 13).into_font())
+            .draw()
+            .map_err(e)?;
+    }
+    Ok(())
+}
