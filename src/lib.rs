@@ -14,6 +14,7 @@
 //! - [`eval`]: metrics (IQM, mean ± std, MMER).
 //! - [`fp`]: foundation policies and their building blocks; [`baselines`]: the supervised
 //!   TD3-GRU baseline.
+//! - [`report`]: the MMER table (Table 4) and learning curves from run directories.
 
 pub mod baselines;
 pub mod cli;
@@ -23,6 +24,7 @@ pub mod error;
 pub mod eval;
 pub mod fp;
 pub mod memory;
+pub mod report;
 pub mod train;
 
 pub use error::{Error, Result};

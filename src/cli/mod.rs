@@ -9,6 +9,7 @@ pub mod eval;
 pub mod experiment;
 pub mod progress;
 pub mod quickstart;
+pub mod report;
 pub mod selftest;
 pub mod train;
 
@@ -52,6 +53,9 @@ pub enum Command {
     /// Datasets: info.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
+    /// The MMER table (the paper's Table 4, markdown and CSV) and learning curves (PNG) from
+    /// training run directories.
+    Report(report::ReportArgs),
 }
 
 /// Parses `std::env::args`, runs the command, and returns the exit code.
@@ -67,6 +71,7 @@ pub fn main() -> i32 {
         Command::Eval(args) => eval::run(args),
         Command::Experiment(cmd) => experiment::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Report(args) => report::run(args),
     };
     match result {
         Ok(code) => code,
