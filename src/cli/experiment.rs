@@ -148,5 +148,21 @@ pub fn run(cmd: ExperimentCommand) -> CliResult {
         outcomes.len(),
         t.elapsed().as_secs_f64()
     );
+    let finished: Vec<std::path::PathBuf> = runs
+        .iter()
+        .filter(|r| sweep::is_finished(&r.dir, r.config.steps))
+        .map(|r| r.dir.clone())
+        .collect();
+    if !finished.is_empty() {
+        let loaded = crate::report::load_runs(&finished)?;
+        let files = crate::report::write_report(&loaded, &args.out.join("report"), Some(500_000))?;
+        println!("{}", files.table.to_markdown());
+        eprintln!(
+            "report: {}, {}, {}",
+            files.table_md.display(),
+            files.table_csv.display(),
+            files.curves_png.display()
+        );
+    }
     Ok(if failed == 0 { 0 } else { 1 })
 }
