@@ -6,11 +6,8 @@ use super::CliResult;
 use super::backend::BackendKind;
 use crate::data::TensorBatch;
 use crate::fp::Agent;
-use crate::fp::fb::FbConfig;
-use crate::memory::{
-    FrameStackConfig, GruMemoryConfig, MemoryConfig, MemoryKind, NoMemoryConfig, S4dMemoryConfig,
-    TransformerMemoryConfig,
-};
+use crate::train::sweep::Method;
+use crate::train::{self, AgentKind, AgentTask, TrainConfig, Widths};
 use burn::backend::Autodiff;
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::{Distribution, Int, Tensor};
@@ -27,7 +24,8 @@ pub enum BenchCommand {
 /// Arguments of `fpmem bench update`.
 #[derive(Debug, Args)]
 pub struct UpdateArgs {
-    /// Agent: fb-gru, fb-s4d, fb-transformer, fb-stack, fb-none.
+    /// Method (`agent-memory`): fb-gru, fb-s4d, fb-transformer, fb-stack, fb-none, hilp-stack,
+    /// hilp-gru, td3-gru, ….
     #[arg(long, default_value = "fb-gru")]
     pub agent: String,
     /// Shape preset: `paper` (batch 512, obs 15, act 6, d 50, width 512, heads 1024) or `small`.
@@ -59,35 +57,59 @@ struct Shapes {
     head: usize,
 }
 
-fn time_fb<B: AutodiffBackend>(
+/// Times `agent.update` on one synthetic batch already on the device.
+struct TimeUpdate<'a, B: AutodiffBackend> {
+    args: &'a UpdateArgs,
+    batch: TensorBatch<B>,
+    started: Instant,
+}
+
+impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
+    type Output = (f64, f64, Vec<f64>);
+    fn run<A: Agent<B>>(self, mut agent: A) -> crate::Result<Self::Output> {
+        let device = agent.device().clone();
+        for _ in 0..self.args.warmup {
+            agent.update(&self.batch)?;
+        }
+        let sync = || {
+            B::sync(&device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")))
+        };
+        sync()?;
+        let first = self.started.elapsed().as_secs_f64();
+        let mut times = Vec::with_capacity(self.args.steps);
+        for _ in 0..self.args.steps {
+            let t = Instant::now();
+            agent.update(&self.batch)?;
+            sync()?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let mut sorted = times.clone();
+        sorted.sort_by(f64::total_cmp);
+        Ok((sorted[sorted.len() / 2], first, times))
+    }
+}
+
+fn time_update<B: AutodiffBackend>(
     args: &UpdateArgs,
-    memory: MemoryKind,
+    method: Method,
     s: &Shapes,
     l: usize,
     device: &B::Device,
 ) -> crate::Result<(f64, f64, Vec<f64>)> {
-    let core = match memory {
-        MemoryKind::Gru => MemoryConfig::Gru(
-            GruMemoryConfig::new()
-                .with_d_input(s.width)
-                .with_d_hidden(s.width)
-                .with_n_layers(args.gru_layers),
-        ),
-        MemoryKind::S4d => MemoryConfig::S4d(S4dMemoryConfig::new().with_d_model(s.width)),
-        MemoryKind::Transformer => {
-            MemoryConfig::Transformer(TransformerMemoryConfig::new().with_d_input(s.width))
-        }
-        MemoryKind::Stack => MemoryConfig::Stack(FrameStackConfig::new(s.width)),
-        MemoryKind::None => MemoryConfig::NoMemory(NoMemoryConfig::new(s.width)),
+    let cfg = TrainConfig {
+        agent: method.agent,
+        memory: method.memory,
+        batch_size: s.batch,
+        window: l,
+        d_latent: s.d,
+        d_model: s.width,
+        d_head: s.head,
+        d_backward: s.width,
+        gru_layers: args.gru_layers,
+        ..TrainConfig::default()
     };
-    let t0 = Instant::now();
+    let started = Instant::now();
     B::seed(device, 0);
-    let mut agent = FbConfig::new(s.obs, s.act, s.obs, core)
-        .with_d_latent(s.d)
-        .with_d_model(s.width)
-        .with_d_head(s.head)
-        .with_d_backward(s.width)
-        .init::<B>(device, 0)?;
     let n = s.batch;
     let r3 = |w: usize| Tensor::<B, 3>::random([n, l, w], Distribution::Uniform(-1.0, 1.0), device);
     let r2 = |w: usize| Tensor::<B, 2>::random([n, w], Distribution::Uniform(-1.0, 1.0), device);
@@ -99,47 +121,29 @@ fn time_fb<B: AutodiffBackend>(
         next_actions: r3(s.act),
         goals: r2(s.obs),
         next_goals: r2(s.obs),
+        future_goals: (method.agent == AgentKind::Hilp).then(|| r2(s.obs)),
         discounts: Tensor::full([n, 1], 0.98, device),
         rewards: r2(1),
         positions: pos.clone(),
         next_positions: pos.add_scalar(1),
-        future_goals: None,
     };
-    for _ in 0..args.warmup {
-        agent.update(&batch)?;
-    }
-    let sync =
-        || B::sync(device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")));
-    sync()?;
-    let first = t0.elapsed().as_secs_f64();
-    let mut times = Vec::with_capacity(args.steps);
-    for _ in 0..args.steps {
-        let t = Instant::now();
-        agent.update(&batch)?;
-        sync()?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    Ok((sorted[sorted.len() / 2], first, times))
+    let widths = Widths {
+        obs: s.obs,
+        action: s.act,
+        discrete: None,
+    };
+    let task = TimeUpdate {
+        args,
+        batch,
+        started,
+    };
+    train::with_agent::<B, _>(&cfg, widths, device, 0, task)
 }
 
 /// Runs a bench command.
 pub fn run(cmd: BenchCommand) -> CliResult {
     let BenchCommand::Update(args) = cmd;
-    let memory = match args.agent.as_str() {
-        "fb-gru" => MemoryKind::Gru,
-        "fb-s4d" => MemoryKind::S4d,
-        "fb-transformer" => MemoryKind::Transformer,
-        "fb-stack" => MemoryKind::Stack,
-        "fb-none" => MemoryKind::None,
-        other => {
-            return Err(format!(
-                "unknown agent `{other}`; this build times fb-gru, fb-s4d, fb-transformer, fb-stack, fb-none"
-            )
-            .into());
-        }
-    };
+    let method = Method::parse(&args.agent)?;
     let s = match args.preset.as_str() {
         "paper" => Shapes {
             batch: 512,
@@ -161,7 +165,7 @@ pub fn run(cmd: BenchCommand) -> CliResult {
     };
     for &l in &args.window {
         let (median, first, times) = crate::with_backend!(args.backend, |Bk, device| {
-            time_fb::<Autodiff<Bk>>(&args, memory, &s, l, &device)
+            time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
                 .map_err(Box::<dyn std::error::Error>::from)
         })?;
         println!(

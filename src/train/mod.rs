@@ -90,15 +90,32 @@ fn append_line(path: &Path, line: &str) -> Result<()> {
     writeln!(f, "{line}").map_err(|e| Error::io(path, e))
 }
 
-/// The FB configuration a training configuration implies for an environment's codec.
-pub fn fb_config(cfg: &TrainConfig, codec: &IoCodec) -> FbConfig {
-    FbConfig::new(
-        codec.obs_width(),
-        codec.action_width(),
-        codec.obs_width(),
-        cfg.memory_config(),
-    )
-    .with_discrete_actions(codec.discrete_actions())
+/// The encoded input widths an agent is built for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Widths {
+    /// Encoded observation width (= goal width).
+    pub obs: usize,
+    /// Encoded action width.
+    pub action: usize,
+    /// `Some(n)` for `n` discrete actions.
+    pub discrete: Option<usize>,
+}
+
+impl Widths {
+    /// The widths of an environment's codec.
+    pub fn of(codec: &IoCodec) -> Self {
+        Widths {
+            obs: codec.obs_width(),
+            action: codec.action_width(),
+            discrete: codec.discrete_actions(),
+        }
+    }
+}
+
+/// The FB configuration a training configuration implies for inputs of widths `w`.
+pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
+    FbConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
+        .with_discrete_actions(w.discrete)
     .with_d_latent(cfg.d_latent)
     .with_d_model(cfg.d_model)
     .with_d_head(cfg.d_head)
@@ -111,14 +128,9 @@ pub fn fb_config(cfg: &TrainConfig, codec: &IoCodec) -> FbConfig {
 
 /// The HILP configuration a training configuration implies (§7; φ's learning rate is 5× the
 /// ψ rate, the authors' `lr_coef`).
-pub fn hilp_config(cfg: &TrainConfig, codec: &IoCodec) -> HilpConfig {
-    HilpConfig::new(
-        codec.obs_width(),
-        codec.action_width(),
-        codec.obs_width(),
-        cfg.memory_config(),
-    )
-    .with_discrete_actions(codec.discrete_actions())
+pub fn hilp_config(cfg: &TrainConfig, w: Widths) -> HilpConfig {
+    HilpConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
+        .with_discrete_actions(w.discrete)
     .with_d_latent(cfg.d_latent)
     .with_d_model(cfg.d_model)
     .with_d_head(cfg.d_head)
@@ -132,13 +144,9 @@ pub fn hilp_config(cfg: &TrainConfig, codec: &IoCodec) -> HilpConfig {
 
 /// The TD3 configuration a training configuration implies (§10; critic learning rate =
 /// `lr_fb`).
-pub fn td3_config(cfg: &TrainConfig, codec: &IoCodec) -> Td3Config {
-    Td3Config::new(
-        codec.obs_width(),
-        codec.action_width(),
-        cfg.memory_config(),
-    )
-    .with_discrete_actions(codec.discrete_actions())
+pub fn td3_config(cfg: &TrainConfig, w: Widths) -> Td3Config {
+    Td3Config::new(w.obs, w.action, cfg.memory_config())
+        .with_discrete_actions(w.discrete)
     .with_d_model(cfg.d_model)
     .with_d_head(cfg.d_head)
     .with_lr_critic(cfg.lr_fb)
@@ -353,22 +361,22 @@ pub trait AgentTask<B: AutodiffBackend> {
     fn run<A: Agent<B>>(self, agent: A) -> Result<Self::Output>;
 }
 
-/// Builds the agent `cfg.agent` names (with the codec's widths, on `device`, seeded with
+/// Builds the agent `cfg.agent` names (for inputs of widths `w`, on `device`, seeded with
 /// `seed`) and hands it to `task`.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for impossible agent settings; errors of the task.
 pub fn with_agent<B: AutodiffBackend, T: AgentTask<B>>(
     cfg: &TrainConfig,
-    codec: &IoCodec,
+    w: Widths,
     device: &B::Device,
     seed: u64,
     task: T,
 ) -> Result<T::Output> {
     match cfg.agent {
-        AgentKind::Fb => task.run(fb_config(cfg, codec).init::<B>(device, seed)?),
-        AgentKind::Hilp => task.run(hilp_config(cfg, codec).init::<B>(device, seed)?),
-        AgentKind::Td3 => task.run(td3_config(cfg, codec).init::<B>(device, seed)?),
+        AgentKind::Fb => task.run(fb_config(cfg, w).init::<B>(device, seed)?),
+        AgentKind::Hilp => task.run(hilp_config(cfg, w).init::<B>(device, seed)?),
+        AgentKind::Td3 => task.run(td3_config(cfg, w).init::<B>(device, seed)?),
     }
 }
 
@@ -406,7 +414,7 @@ fn dispatch<B: AutodiffBackend>(
         dir,
         start,
     };
-    with_agent::<B, _>(cfg, &codec, device, agent_seed, task)
+    with_agent::<B, _>(cfg, Widths::of(&codec), device, agent_seed, task)
 }
 
 /// Loads the checkpoint of the run in `dir` and evaluates it with `cfg` (usually the run's
@@ -452,7 +460,7 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
         ckpt: dir.join(CHECKPOINT),
         eval_index,
     };
-    let returns = with_agent::<B, _>(cfg, &codec, device, cfg.seed, task)?;
+    let returns = with_agent::<B, _>(cfg, Widths::of(&codec), device, cfg.seed, task)?;
     Ok((step, returns))
 }
 
