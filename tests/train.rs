@@ -144,3 +144,40 @@ fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
     assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_experiment_grid_trains_every_run_once_and_reports() {
+    use fpmem::train::sweep::{self, Method, RunOutcome};
+    let out = tempdir("grid");
+    let mut base = micro("StatelessCartPoleHard");
+    base.steps = 20;
+    base.eval_every = 10;
+    let methods = [
+        Method::parse("fb-gru").unwrap(),
+        Method::parse("td3-gru").unwrap(),
+        Method::parse("hilp-stack").unwrap(),
+    ];
+    assert!(Method::parse("fb").is_err() && Method::parse("sac-gru").is_err());
+    let runs = sweep::grid(&base, &methods, &["StatelessCartPoleHard".into()], &[0, 1], &out);
+    assert_eq!(runs.len(), 6);
+    assert_eq!(runs[4].config.window, 4, "stack methods use their 4 frames");
+    sweep::prepare_datasets(&runs, 10).unwrap();
+    let device = Default::default();
+    let first = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
+    assert!(
+        first.iter().all(|o| matches!(o, RunOutcome::Finished(v) if v.is_finite())),
+        "{first:?}"
+    );
+    let again = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
+    assert!(again.iter().all(|o| *o == RunOutcome::Skipped), "{again:?}");
+
+    let loaded = fpmem::report::load_runs(&[out.clone()]).unwrap();
+    assert_eq!(loaded.len(), 6);
+    let files = fpmem::report::write_report(&loaded, &out.join("report"), Some(500_000)).unwrap();
+    let md = std::fs::read_to_string(&files.table_md).unwrap();
+    for m in ["FB-GRU", "TD3-GRU", "HILP-stack", "StatelessCartPoleHard"] {
+        assert!(md.contains(m), "{m} missing from\n{md}");
+    }
+    assert!(files.curves_png.exists());
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -72,7 +72,7 @@ pub enum RunOutcome {
 }
 
 /// The runs of `methods × envs × seeds` over `base` under `out`, with the shared dataset of
-/// each environment.
+/// each environment. Stack methods use windows of at most 4 steps (their frame stack).
 pub fn grid(
     base: &TrainConfig,
     methods: &[Method],
@@ -89,6 +89,11 @@ pub fn grid(
                 c.agent = m.agent;
                 c.memory = m.memory;
                 c.seed = seed;
+                if m.memory == MemoryKind::Stack {
+                    // The stack baselines see the last 4 frames (§6): a longer window adds
+                    // nothing but compute.
+                    c.window = c.window.min(4);
+                }
                 c.dataset = Some(Dataset::buffer_dir(out.join("datasets"), env, "random"));
                 runs.push(GridRun {
                     dir: out.join(env).join(m.name()).join(format!("seed{seed}")),
