@@ -21,18 +21,31 @@ step machine
   python3 -c 'import torch; print("torch", torch.__version__, "cuda", torch.version.cuda, "cudnn", torch.backends.cudnn.version())'
   nproc; } > "$OUT/machine.txt" 2>&1
 
+PARTS=${PARTS:-"selftest torch criterion update"}
+METHODS=${METHODS:-"fb-gru fb-s4d fb-transformer fb-stack hilp-stack td3-gru"}
+has() { case " $PARTS " in *" $1 "*) return 0;; esac; return 1; }
+
+if has selftest; then
 step "selftest (memory conformance on CUDA, tol 1e-4)"
-timeout 240 "$BIN/fpmem" selftest --backend cuda > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
+timeout 150 "$BIN/fpmem" selftest --backend cuda > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
+fi
 
+if has torch; then
 step "torch reference (memory models)"
-timeout 120 python3 benches/torch_reference/memory.py > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
+timeout 100 python3 benches/torch_reference/memory.py > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
+fi
 
+if has criterion; then
 step "criterion memory bench (cuda group)"
-timeout 260 "$BIN/memory-bench" --bench cuda --warm-up-time 1 --measurement-time 3 --noplot > "$OUT/criterion.txt" 2>&1
+timeout 220 "$BIN/memory-bench" --bench cuda --warm-up-time 1 --measurement-time 2 --noplot > "$OUT/criterion.txt" 2>&1
+fi
 
-step "learning-step benchmarks"
-for m in fb-gru fb-s4d fb-transformer fb-stack hilp-stack td3-gru; do
-  w=32,64; [ "$m" = fb-stack ] || [ "$m" = hilp-stack ] && w=4
-  timeout 120 "$BIN/fpmem" bench update --backend cuda --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
+if has update; then
+step "learning-step benchmarks: $METHODS"
+for m in $METHODS; do
+  case "$m" in *-stack) w=4;; fb-gru) w=32,64;; td3-gru) w=32,64;; *) w=64;; esac
+  step "bench update $m L=$w"
+  timeout 150 "$BIN/fpmem" bench update --backend cuda --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
 done
+fi
 step done
