@@ -22,12 +22,26 @@ step machine
   nproc; } > "$OUT/machine.txt" 2>&1
 
 PARTS=${PARTS:-"selftest torch criterion update"}
+CRITERION_FILTER=${CRITERION_FILTER:-}
+# Optional: the reduced POPGym experiment on CPU cores 2.. in the background
+# (EXPERIMENT_ARGS, e.g. "--preset reduced --steps 1000 --jobs 14"), the GPU work pinned to
+# cores 0-1 meanwhile. Its run directories' text files come back as $OUT/popgym-runs.tar.gz.
+EXPERIMENT_ARGS=${EXPERIMENT_ARGS:-}
+PIN=""
+if [ -n "$EXPERIMENT_ARGS" ]; then
+  PIN="taskset -c 0,1"
+  step "experiment popgym $EXPERIMENT_ARGS (background, cores 2-$(( $(nproc) - 1 )))"
+  ( timeout "${EXPERIMENT_TIMEOUT:-540}" taskset -c 2-$(( $(nproc) - 1 )) "$BIN/fpmem" experiment popgym \
+      $EXPERIMENT_ARGS --out runs/popgym > "$OUT/experiment.txt" 2> "$OUT/experiment.err";
+    echo "rc=$?" >> "$OUT/experiment.txt" ) &
+  EXP_PID=$!
+fi
 METHODS=${METHODS:-"fb-gru fb-s4d fb-transformer fb-stack hilp-stack td3-gru"}
 has() { case " $PARTS " in *" $1 "*) return 0;; esac; return 1; }
 
 if has selftest; then
 step "selftest (memory conformance on CUDA, tol 1e-4)"
-timeout 150 "$BIN/fpmem" selftest --backend cuda > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
+timeout "${SELFTEST_TIMEOUT:-200}" $PIN "$BIN/fpmem" selftest --backend cuda > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
 fi
 
 if has torch; then
@@ -35,17 +49,22 @@ step "torch reference (memory models)"
 timeout 100 python3 benches/torch_reference/memory.py > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
 fi
 
-if has criterion; then
-step "criterion memory bench (cuda group)"
-timeout 220 "$BIN/memory-bench" --bench cuda --warm-up-time 1 --measurement-time 2 --noplot > "$OUT/criterion.txt" 2>&1
-fi
 
 if has update; then
 step "learning-step benchmarks: $METHODS"
 for m in $METHODS; do
   case "$m" in *-stack) w=4;; fb-gru) w=32,64;; td3-gru) w=32,64;; *) w=64;; esac
   step "bench update $m L=$w"
-  timeout 150 "$BIN/fpmem" bench update --backend cuda --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
+  timeout "${UPDATE_TIMEOUT:-150}" $PIN "$BIN/fpmem" bench update --backend cuda --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
 done
+fi
+if has criterion; then
+step "criterion memory bench (cuda group)"
+timeout "${CRITERION_TIMEOUT:-220}" $PIN "$BIN/memory-bench" --bench cuda --noplot $CRITERION_FILTER > "$OUT/criterion.txt" 2>&1
+fi
+if [ -n "$EXPERIMENT_ARGS" ]; then
+  step "waiting for the experiment"
+  wait "$EXP_PID"
+  tar czf "$OUT/popgym-runs.tar.gz" --exclude='*.mpk' --exclude='*.npz' runs/popgym 2>/dev/null
 fi
 step done

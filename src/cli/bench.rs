@@ -68,8 +68,14 @@ impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
     type Output = (f64, f64, Vec<f64>);
     fn run<A: Agent<B>>(self, mut agent: A) -> crate::Result<Self::Output> {
         let device = agent.device().clone();
-        for _ in 0..self.args.warmup {
+        for i in 0..self.args.warmup {
             agent.update(&self.batch)?;
+            B::sync(&device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")))?;
+            eprintln!(
+                "warm-up update {}: {:.1} s since start",
+                i + 1,
+                self.started.elapsed().as_secs_f64()
+            );
         }
         let sync = || {
             B::sync(&device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")))

@@ -59,9 +59,10 @@ pub struct PopgymArgs {
     /// Learning steps (overrides the preset).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Random-policy episodes collected per environment for the shared dataset.
-    #[arg(long, default_value_t = 5000)]
-    pub episodes: usize,
+    /// Random-policy episodes collected per environment for the shared dataset (default: the
+    /// preset's `collect_episodes`).
+    #[arg(long)]
+    pub episodes: Option<usize>,
     /// Runs trained in parallel.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
@@ -105,7 +106,7 @@ pub fn run(cmd: ExperimentCommand) -> CliResult {
         args.out.display()
     );
     let t = Instant::now();
-    sweep::prepare_datasets(&runs, args.episodes)?;
+    sweep::prepare_datasets(&runs, args.episodes.unwrap_or(base.collect_episodes))?;
     let bar = super::progress::bar(runs.len() as u64, "runs");
     let on_done = |i: usize, o: &RunOutcome| {
         let r = &runs[i];

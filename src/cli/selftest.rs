@@ -27,16 +27,11 @@ pub fn run(args: SelftestArgs) -> CliResult {
         BackendKind::Cuda => 1e-4,
     });
     let t = Instant::now();
-    let reports = crate::with_backend!(args.backend, |B, device| {
-        conformance::run_all::<Autodiff<B>>(&device, tol)
-            .map_err(Box::<dyn std::error::Error>::from)
-    })?;
-    let failed = reports.iter().filter(|r| !r.passed).count();
     println!(
         "{:<34} {:<12} {:>12} {:>10}  result",
         "check", "model", "max |diff|", "tol"
     );
-    for r in &reports {
+    let mut print = |r: &conformance::CheckReport| {
         println!(
             "{:<34} {:<12} {:>12.3e} {:>10.1e}  {}",
             r.check,
@@ -45,7 +40,12 @@ pub fn run(args: SelftestArgs) -> CliResult {
             r.tolerance,
             if r.passed { "ok" } else { "FAILED" }
         );
-    }
+    };
+    let reports = crate::with_backend!(args.backend, |B, device| {
+        conformance::run_all_with::<Autodiff<B>>(&device, tol, &mut print)
+            .map_err(Box::<dyn std::error::Error>::from)
+    })?;
+    let failed = reports.iter().filter(|r| !r.passed).count();
     println!(
         "{} checks on {:?}, {} failed, {:.1} s",
         reports.len(),

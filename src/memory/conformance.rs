@@ -706,19 +706,33 @@ pub fn run_forward_checks<B: Backend>(
 /// # Errors
 /// Propagates an error of a model or of a configuration (a failure, not a check result).
 pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<CheckReport>> {
+    run_all_with::<B>(device, tol, &mut |_| {})
+}
+
+/// [`run_all`], calling `on_report` as each check finishes (for progress on slow backends,
+/// where the first call of every kernel compiles it).
+pub fn run_all_with<B: AutodiffBackend>(
+    device: &B::Device,
+    tol: f32,
+    on_report: &mut dyn FnMut(&CheckReport),
+) -> Result<Vec<CheckReport>> {
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
     for case in tiny_cases() {
         let model = case.config.init::<B>(device)?;
-        out.extend(run_forward_checks::<B::InnerBackend>(
+        let forward = run_forward_checks::<B::InnerBackend>(
             &case.name,
             &model.valid(),
             shape,
             tol,
             device,
-        )?);
-        out.push(check_gradients(&case.name, &model, shape, device)?);
+        )?;
+        forward.iter().for_each(&mut *on_report);
+        out.extend(forward);
+        let grads = check_gradients(&case.name, &model, shape, device)?;
+        on_report(&grads);
+        out.push(grads);
     }
     Ok(out)
 }
