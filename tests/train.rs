@@ -9,6 +9,14 @@ use std::path::{Path, PathBuf};
 
 type AB = Autodiff<NdArray>;
 
+/// ndarray's random generator is one per process: tests that train serialise on this lock so
+/// each run sees only its own draws (as a single `fpmem train` process does).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn tempdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fpmem-train-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -43,6 +51,7 @@ fn steps_of(path: &Path) -> Vec<u64> {
 
 #[test]
 fn resume_continues_from_the_checkpoint_and_drops_later_records() {
+    let _guard = serial();
     let dir = tempdir("resume");
     let cfg = micro("StatelessPendulumHard");
     let device = Default::default();
@@ -62,11 +71,7 @@ fn resume_continues_from_the_checkpoint_and_drops_later_records() {
     // would (it evaluated but died before the checkpoint swap).
     let mut longer = cfg.clone();
     longer.steps = 80;
-    std::fs::write(
-        dir.join("config.toml"),
-        toml::to_string(&longer).unwrap(),
-    )
-    .unwrap();
+    std::fs::write(dir.join("config.toml"), toml::to_string(&longer).unwrap()).unwrap();
     let stray = EvalRecord {
         step: 60,
         returns: vec![0.0],
@@ -110,6 +115,7 @@ fn resume_continues_from_the_checkpoint_and_drops_later_records() {
 
 #[test]
 fn resume_needs_a_run_directory() {
+    let _guard = serial();
     let dir = tempdir("nothing");
     std::fs::create_dir_all(&dir).unwrap();
     let err = train::resume::<AB>(&dir, &Default::default()).unwrap_err();
@@ -119,6 +125,7 @@ fn resume_needs_a_run_directory() {
 
 #[test]
 fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
+    let _guard = serial();
     let dir = tempdir("nan");
     let mut cfg = micro("StatelessPendulumHard");
     cfg.eval_every = 1;
@@ -135,7 +142,10 @@ fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
         .trim()
         .parse()
         .unwrap();
-    assert!(saved < step, "checkpoint of step {saved} precedes the failure at {step}");
+    assert!(
+        saved < step,
+        "checkpoint of step {saved} precedes the failure at {step}"
+    );
     let mut ev = cfg.clone();
     ev.lr_fb = 1e-4;
     ev.lr_actor = 1e-4;
@@ -147,6 +157,7 @@ fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
 
 #[test]
 fn an_experiment_grid_trains_every_run_once_and_reports() {
+    let _guard = serial();
     use fpmem::train::sweep::{self, Method, RunOutcome};
     let out = tempdir("grid");
     let mut base = micro("StatelessCartPoleHard");
@@ -158,14 +169,22 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
         Method::parse("hilp-stack").unwrap(),
     ];
     assert!(Method::parse("fb").is_err() && Method::parse("sac-gru").is_err());
-    let runs = sweep::grid(&base, &methods, &["StatelessCartPoleHard".into()], &[0, 1], &out);
+    let runs = sweep::grid(
+        &base,
+        &methods,
+        &["StatelessCartPoleHard".into()],
+        &[0, 1],
+        &out,
+    );
     assert_eq!(runs.len(), 6);
     assert_eq!(runs[4].config.window, 4, "stack methods use their 4 frames");
     sweep::prepare_datasets(&runs, 10).unwrap();
     let device = Default::default();
     let first = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
     assert!(
-        first.iter().all(|o| matches!(o, RunOutcome::Finished(v) if v.is_finite())),
+        first
+            .iter()
+            .all(|o| matches!(o, RunOutcome::Finished(v) if v.is_finite())),
         "{first:?}"
     );
     let again = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
@@ -180,4 +199,48 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
     }
     assert!(files.curves_png.exists());
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn training_is_deterministic_given_a_seed_on_ndarray() {
+    let _guard = serial();
+    let device = Default::default();
+    let mut outs = Vec::new();
+    for (i, agent) in ["fb", "hilp", "td3"].iter().enumerate() {
+        let mut cfg = micro("StatelessPendulumHard");
+        cfg.agent = agent.parse().unwrap();
+        cfg.memory = if *agent == "hilp" {
+            fpmem::memory::MemoryKind::Stack
+        } else {
+            fpmem::memory::MemoryKind::Gru
+        };
+        cfg.steps = 20;
+        let a = tempdir(&format!("det-a{i}"));
+        let b = tempdir(&format!("det-b{i}"));
+        train::run::<AB>(&cfg, &a, &device).unwrap();
+        train::run::<AB>(&cfg, &b, &device).unwrap();
+        for f in ["metrics.jsonl", "evals.jsonl"] {
+            let x = std::fs::read_to_string(a.join(f)).unwrap();
+            let y = std::fs::read_to_string(b.join(f)).unwrap();
+            assert!(!x.is_empty(), "{agent}: {f} is empty");
+            assert_eq!(
+                x, y,
+                "{agent}: {f} differs between two runs with the same seed"
+            );
+        }
+        outs.push(std::fs::read_to_string(a.join("metrics.jsonl")).unwrap());
+        let _ = std::fs::remove_dir_all(&a);
+        let _ = std::fs::remove_dir_all(&b);
+    }
+    let mut cfg = micro("StatelessPendulumHard");
+    cfg.steps = 20;
+    cfg.seed = 1;
+    let c = tempdir("det-c");
+    train::run::<AB>(&cfg, &c, &device).unwrap();
+    assert_ne!(
+        std::fs::read_to_string(c.join("metrics.jsonl")).unwrap(),
+        outs[0],
+        "another seed gives another run"
+    );
+    let _ = std::fs::remove_dir_all(&c);
 }

@@ -77,9 +77,8 @@ impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
                 self.started.elapsed().as_secs_f64()
             );
         }
-        let sync = || {
-            B::sync(&device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")))
-        };
+        let sync =
+            || B::sync(&device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")));
         sync()?;
         let first = self.started.elapsed().as_secs_f64();
         let mut times = Vec::with_capacity(self.args.steps);

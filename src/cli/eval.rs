@@ -41,7 +41,9 @@ fn parse_memory(s: &str) -> Result<EvalMemory, String> {
     match s {
         "recondition" => Ok(EvalMemory::Recondition),
         "carried" => Ok(EvalMemory::Carried),
-        other => Err(format!("unknown memory mode `{other}`; modes: recondition, carried")),
+        other => Err(format!(
+            "unknown memory mode `{other}`; modes: recondition, carried"
+        )),
     }
 }
 

@@ -74,6 +74,30 @@ pub struct PopgymArgs {
     pub backend: BackendKind,
 }
 
+/// The random-policy MMER of each environment under this experiment's protocol (as many seeds,
+/// checkpoints and rollouts as the runs), as a markdown table.
+fn floor_table(base: &TrainConfig, envs: &[String], seeds: usize) -> crate::Result<String> {
+    let checkpoints =
+        (base.steps / base.eval_every + 1 + u64::from(base.steps % base.eval_every != 0)) as usize;
+    let mut out = format!(
+        "Random-policy MMER floor, same protocol ({seeds} seeds × {checkpoints} checkpoints × {} \
+         rollouts, IQM per checkpoint):\n\n| environment | random policy |\n| --- | ---: |\n",
+        base.eval_rollouts
+    );
+    for e in envs {
+        let mut env = crate::envs::make(e, &crate::envs::EnvOptions::default())?;
+        let m = crate::eval::random_policy_mmer(
+            env.as_mut(),
+            seeds.max(1),
+            checkpoints,
+            base.eval_rollouts,
+            crate::eval::CheckpointScore::Iqm,
+        )?;
+        out.push_str(&format!("| {e} | {:.3} ± {:.3} |\n", m.mean, m.std));
+    }
+    Ok(out)
+}
+
 /// Runs an experiment command.
 pub fn run(cmd: ExperimentCommand) -> CliResult {
     let ExperimentCommand::Popgym(args) = cmd;
@@ -158,6 +182,10 @@ pub fn run(cmd: ExperimentCommand) -> CliResult {
         let loaded = crate::report::load_runs(&finished)?;
         let files = crate::report::write_report(&loaded, &args.out.join("report"), Some(500_000))?;
         println!("{}", files.table.to_markdown());
+        let floor = floor_table(&base, &args.envs, args.seeds.len())?;
+        let floor_path = args.out.join("report").join("random_floor.md");
+        crate::train::write_atomic(&floor_path, &floor)?;
+        println!("{floor}");
         eprintln!(
             "report: {}, {}, {}",
             files.table_md.display(),

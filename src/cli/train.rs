@@ -148,9 +148,11 @@ pub fn run(args: TrainArgs) -> CliResult {
             || args.seed.is_some()
             || args.dataset.is_some()
         {
-            return Err("--resume continues with the run's stored config.toml; give only --out \
+            return Err(
+                "--resume continues with the run's stored config.toml; give only --out \
                         (and --backend)"
-                .into());
+                    .into(),
+            );
         }
         let path = args.out.join("config.toml");
         let cfg = TrainConfig::from_toml_file(&path, &TrainConfig::default())?;

@@ -3,8 +3,8 @@
 use crate::{Error, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder};
-use burn::tensor::{ElementConversion, Tensor};
 use burn::tensor::backend::Backend;
+use burn::tensor::{ElementConversion, Tensor};
 use std::path::{Path, PathBuf};
 
 fn recorder() -> NamedMpkFileRecorder<FullPrecisionSettings> {

@@ -540,7 +540,10 @@ impl<B: AutodiffBackend> Agent<B> for Fb<B> {
 
     fn parameters_finite(&self) -> bool {
         super::checkpoint::all_finite(&self.nets)
-            && self.actor.as_ref().is_none_or(super::checkpoint::all_finite)
+            && self
+                .actor
+                .as_ref()
+                .is_none_or(super::checkpoint::all_finite)
     }
 }
 

@@ -641,7 +641,10 @@ impl<B: AutodiffBackend> Agent<B> for Hilp<B> {
     fn parameters_finite(&self) -> bool {
         super::checkpoint::all_finite(&self.phi)
             && super::checkpoint::all_finite(&self.psi)
-            && self.actor.as_ref().is_none_or(super::checkpoint::all_finite)
+            && self
+                .actor
+                .as_ref()
+                .is_none_or(super::checkpoint::all_finite)
     }
 }
 

@@ -721,13 +721,8 @@ pub fn run_all_with<B: AutodiffBackend>(
     let mut out = Vec::new();
     for case in tiny_cases() {
         let model = case.config.init::<B>(device)?;
-        let forward = run_forward_checks::<B::InnerBackend>(
-            &case.name,
-            &model.valid(),
-            shape,
-            tol,
-            device,
-        )?;
+        let forward =
+            run_forward_checks::<B::InnerBackend>(&case.name, &model.valid(), shape, tol, device)?;
         forward.iter().for_each(&mut *on_report);
         out.extend(forward);
         let grads = check_gradients(&case.name, &model, shape, device)?;

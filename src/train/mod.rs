@@ -20,15 +20,15 @@ pub mod sweep;
 
 pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig};
 
+use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
+use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
 use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
-use crate::baselines::td3::Td3Config;
-use crate::data::FutureGoals;
 use crate::fp::fb::FbConfig;
 use crate::fp::hilp::HilpConfig;
 use crate::{Error, Result};
@@ -116,14 +116,14 @@ impl Widths {
 pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
     FbConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
         .with_discrete_actions(w.discrete)
-    .with_d_latent(cfg.d_latent)
-    .with_d_model(cfg.d_model)
-    .with_d_head(cfg.d_head)
-    .with_d_backward(cfg.d_backward)
-    .with_lr_fb(cfg.lr_fb)
-    .with_lr_actor(cfg.lr_actor)
-    .with_tau(cfg.tau)
-    .with_grad_clamp(grad_clamp(cfg))
+        .with_d_latent(cfg.d_latent)
+        .with_d_model(cfg.d_model)
+        .with_d_head(cfg.d_head)
+        .with_d_backward(cfg.d_backward)
+        .with_lr_fb(cfg.lr_fb)
+        .with_lr_actor(cfg.lr_actor)
+        .with_tau(cfg.tau)
+        .with_grad_clamp(grad_clamp(cfg))
 }
 
 /// The HILP configuration a training configuration implies (§7; φ's learning rate is 5× the
@@ -131,15 +131,15 @@ pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
 pub fn hilp_config(cfg: &TrainConfig, w: Widths) -> HilpConfig {
     HilpConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
         .with_discrete_actions(w.discrete)
-    .with_d_latent(cfg.d_latent)
-    .with_d_model(cfg.d_model)
-    .with_d_head(cfg.d_head)
-    .with_d_phi(cfg.d_backward)
-    .with_lr_psi(cfg.lr_fb)
-    .with_lr_phi(5.0 * cfg.lr_fb)
-    .with_lr_actor(cfg.lr_actor)
-    .with_tau(cfg.tau)
-    .with_grad_clamp(grad_clamp(cfg))
+        .with_d_latent(cfg.d_latent)
+        .with_d_model(cfg.d_model)
+        .with_d_head(cfg.d_head)
+        .with_d_phi(cfg.d_backward)
+        .with_lr_psi(cfg.lr_fb)
+        .with_lr_phi(5.0 * cfg.lr_fb)
+        .with_lr_actor(cfg.lr_actor)
+        .with_tau(cfg.tau)
+        .with_grad_clamp(grad_clamp(cfg))
 }
 
 /// The TD3 configuration a training configuration implies (§10; critic learning rate =
@@ -147,11 +147,11 @@ pub fn hilp_config(cfg: &TrainConfig, w: Widths) -> HilpConfig {
 pub fn td3_config(cfg: &TrainConfig, w: Widths) -> Td3Config {
     Td3Config::new(w.obs, w.action, cfg.memory_config())
         .with_discrete_actions(w.discrete)
-    .with_d_model(cfg.d_model)
-    .with_d_head(cfg.d_head)
-    .with_lr_critic(cfg.lr_fb)
-    .with_lr_actor(cfg.lr_actor)
-    .with_tau(cfg.tau)
+        .with_d_model(cfg.d_model)
+        .with_d_head(cfg.d_head)
+        .with_lr_critic(cfg.lr_fb)
+        .with_lr_actor(cfg.lr_actor)
+        .with_tau(cfg.tau)
 }
 
 /// FB-M / HILP-M clamp every gradient element to ±1; the stack baselines do not (§13.1).
@@ -220,15 +220,7 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
         EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
         EvalMemory::Carried => MemoryMode::Carried,
     };
-    rollout(
-        &agent.policy(),
-        codec,
-        &mut envs,
-        &seeds,
-        z,
-        mode,
-        &device,
-    )
+    rollout(&agent.policy(), codec, &mut envs, &seeds, z, mode, &device)
 }
 
 /// Runs training into `dir` on `device` from step 0 (files of an earlier run in `dir` are
@@ -321,7 +313,10 @@ fn truncate_jsonl(path: &Path, step: u64) -> Result<()> {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| {
             Error::BadInput(format!("{}: not a JSON line ({e}): {line}", path.display()))
         })?;
-        if v.get("step").and_then(|s| s.as_u64()).is_some_and(|s| s <= step) {
+        if v.get("step")
+            .and_then(|s| s.as_u64())
+            .is_some_and(|s| s <= step)
+        {
             kept.push_str(line);
             kept.push('\n');
         }
@@ -330,7 +325,11 @@ fn truncate_jsonl(path: &Path, step: u64) -> Result<()> {
 }
 
 /// Writes the agent into `checkpoint.new/`, then swaps it in for `checkpoint/`.
-fn save_checkpoint<B: AutodiffBackend, A: Agent<B>>(agent: &A, dir: &Path, step: u64) -> Result<()> {
+fn save_checkpoint<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    dir: &Path,
+    step: u64,
+) -> Result<()> {
     let new = dir.join(CHECKPOINT_NEW);
     let cur = dir.join(CHECKPOINT);
     let old = dir.join(CHECKPOINT_OLD);
@@ -480,11 +479,13 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     if start > 0 {
         agent.load(&dir.join(CHECKPOINT))?;
         if evals_path.exists() {
-            let text = std::fs::read_to_string(&evals_path).map_err(|e| Error::io(&evals_path, e))?;
+            let text =
+                std::fs::read_to_string(&evals_path).map_err(|e| Error::io(&evals_path, e))?;
             for line in text.lines().filter(|l| !l.trim().is_empty()) {
-                evals.push(serde_json::from_str(line).map_err(|e| {
-                    Error::BadInput(format!("{}: {e}", evals_path.display()))
-                })?);
+                evals.push(
+                    serde_json::from_str(line)
+                        .map_err(|e| Error::BadInput(format!("{}: {e}", evals_path.display())))?,
+                );
             }
         }
     }

@@ -6,6 +6,12 @@
 //! interruption never loses finished work. Every environment's dataset is collected once into
 //! `out/datasets/` (random policy, seed 0) and shared by all methods and seeds, as one dataset
 //! per environment in the paper.
+//!
+//! Reproducibility: a run is deterministic given its seed when it trains alone in its process
+//! (`--jobs 1`, or `fpmem train`). Burn's ndarray backend has one random generator per
+//! process, so runs trained side by side (`--jobs > 1`) interleave their draws (initial
+//! weights, z, policy-smoothing noise): each keeps its own seed's data order and evaluation
+//! seeds (those generators are per run), but is not bit-identical to the same run trained alone.
 
 use super::{AgentKind, TrainConfig};
 use crate::cli::collect::{CollectPolicy, collect};
@@ -128,7 +134,9 @@ pub fn prepare_datasets(runs: &[GridRun], episodes: usize) -> Result<()> {
             .parent()
             .and_then(Path::parent)
             .and_then(Path::parent)
-            .ok_or_else(|| Error::InvalidConfig(format!("bad dataset path {}", buffer.display())))?;
+            .ok_or_else(|| {
+                Error::InvalidConfig(format!("bad dataset path {}", buffer.display()))
+            })?;
         let mut env = envs::make(&r.config.env, &EnvOptions::default())?;
         collect(env.as_mut(), CollectPolicy::Random, episodes, 0, root)?;
     }
