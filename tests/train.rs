@@ -190,7 +190,7 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
     let again = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
     assert!(again.iter().all(|o| *o == RunOutcome::Skipped), "{again:?}");
 
-    let loaded = fpmem::report::load_runs(&[out.clone()]).unwrap();
+    let loaded = fpmem::report::load_runs(std::slice::from_ref(&out)).unwrap();
     assert_eq!(loaded.len(), 6);
     let files = fpmem::report::write_report(&loaded, &out.join("report"), Some(500_000)).unwrap();
     let md = std::fs::read_to_string(&files.table_md).unwrap();

@@ -77,8 +77,9 @@ pub struct PopgymArgs {
 /// The random-policy MMER of each environment under this experiment's protocol (as many seeds,
 /// checkpoints and rollouts as the runs), as a markdown table.
 fn floor_table(base: &TrainConfig, envs: &[String], seeds: usize) -> crate::Result<String> {
-    let checkpoints =
-        (base.steps / base.eval_every + 1 + u64::from(base.steps % base.eval_every != 0)) as usize;
+    let checkpoints = (base.steps / base.eval_every
+        + 1
+        + u64::from(!base.steps.is_multiple_of(base.eval_every))) as usize;
     let mut out = format!(
         "Random-policy MMER floor, same protocol ({seeds} seeds × {checkpoints} checkpoints × {} \
          rollouts, IQM per checkpoint):\n\n| environment | random policy |\n| --- | ---: |\n",
