@@ -82,6 +82,10 @@ fn resume_continues_from_the_checkpoint_and_drops_later_records() {
     evals.push_str(&serde_json::to_string(&stray).unwrap());
     evals.push('\n');
     std::fs::write(dir.join("evals.jsonl"), evals).unwrap();
+    // …and a metrics line cut short by the kill.
+    let mut metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    metrics.push_str("{\"step\": 50, \"fb/lo");
+    std::fs::write(dir.join("metrics.jsonl"), metrics).unwrap();
 
     let resumed = train::resume::<AB>(&dir, &device).unwrap();
     assert_eq!(

@@ -302,17 +302,27 @@ fn checkpoint_step(dir: &Path) -> Result<Option<u64>> {
         })
 }
 
-/// Keeps the lines of a JSONL file whose `step` is ≤ `step`.
+/// Keeps the lines of a JSONL file whose `step` is ≤ `step` (a partial last line, left by a
+/// run killed while writing it, is dropped).
 fn truncate_jsonl(path: &Path, step: u64) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut kept = String::new();
-    for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| {
-            Error::BadInput(format!("{}: not a JSON line ({e}): {line}", path.display()))
-        })?;
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    for (i, line) in lines.iter().enumerate() {
+        let v: serde_json::Value = match serde_json::from_str(line) {
+            Ok(v) => v,
+            // A run killed mid-write leaves a partial last line: drop it.
+            Err(_) if i + 1 == lines.len() => continue,
+            Err(e) => {
+                return Err(Error::BadInput(format!(
+                    "{}: not a JSON line ({e}): {line}",
+                    path.display()
+                )));
+            }
+        };
         if v.get("step")
             .and_then(|s| s.as_u64())
             .is_some_and(|s| s <= step)
