@@ -155,6 +155,13 @@ pub fn td3_config(cfg: &TrainConfig, w: Widths) -> Td3Config {
 }
 
 /// FB-M / HILP-M clamp every gradient element to ±1; the stack baselines do not (§13.1).
+///
+/// Decision: FB-stack and HILP-stack are FB / HILP with the frame-stack memory
+/// (`memory = "stack"`, 4-step windows): the history encoder stacks the last 4 preprocessed
+/// (o, a) tokens, the actor is trained on the next window like FB-M, and evaluation re-conditions
+/// on the last 4 steps. The authors' FB-stack (§6) instead splits F into `Pre_sa(s, a)` and
+/// `Pre_sz(s, z)` over a stack of raw observations and trains the actor on s_t; that variant is
+/// not implemented as a separate network.
 fn grad_clamp(cfg: &TrainConfig) -> Option<f32> {
     match cfg.memory {
         crate::memory::MemoryKind::Stack => None,
