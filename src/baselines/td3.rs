@@ -53,11 +53,10 @@ use crate::fp::{Agent, Metrics, Policy, checkpoint};
 use crate::memory::{AnyState, MemoryConfig};
 use crate::{Error, Result};
 use burn::config::Config;
-use burn::grad_clipping::GradientClippingConfig;
 use burn::module::{AutodiffModule, Module};
 use burn::nn::{Linear, LinearConfig};
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Int, Tensor};
 use std::path::Path;
@@ -330,13 +329,7 @@ impl Td3Config {
         if let Some(actor) = &actor {
             let _ = checkpoint::shapes(actor);
         }
-        let adam = || {
-            let c = AdamConfig::new().with_epsilon(1e-8);
-            match self.grad_clamp {
-                Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
-                None => c,
-            }
-        };
+        let adam = || crate::fp::nets::adam(self.grad_clamp);
         Ok(Td3 {
             config: self.clone(),
             target: critic.valid(),
@@ -561,10 +554,15 @@ impl<B: AutodiffBackend> Agent<B> for Td3<B> {
     /// Loads what [`save`](Agent::save) wrote; optimiser moments restart from zero. A failed
     /// load leaves the agent unchanged.
     fn load(&mut self, dir: &Path) -> Result<()> {
-        let critic = load_part(self.critic.clone(), dir, "td3_critic", &self.device)?;
-        let target = load_part(self.target.clone(), dir, "td3_target", &self.device)?;
+        let critic = checkpoint::load_module(self.critic.clone(), dir, "td3_critic", &self.device)?;
+        let target = checkpoint::load_module(self.target.clone(), dir, "td3_target", &self.device)?;
         let actor = match &self.actor {
-            Some(a) => Some(load_part(a.clone(), dir, "actor", &self.device)?),
+            Some(a) => Some(checkpoint::load_module(
+                a.clone(),
+                dir,
+                "actor",
+                &self.device,
+            )?),
             None => None,
         };
         self.critic = critic;
@@ -581,24 +579,6 @@ impl<B: AutodiffBackend> Agent<B> for Td3<B> {
         checkpoint::all_finite(&self.critic)
             && self.actor.as_ref().is_none_or(checkpoint::all_finite)
     }
-}
-
-/// [`checkpoint::load_module`], with Burn's panic on a record of another structure (a `Vec`
-/// of modules of another length, e.g. a checkpoint with one critic memory per head loaded into
-/// an agent with a shared one) turned into [`Error::BadCheckpoint`].
-fn load_part<B: Backend, M: Module<B>>(
-    module: M,
-    dir: &Path,
-    name: &str,
-    device: &B::Device,
-) -> Result<M> {
-    let load = std::panic::AssertUnwindSafe(|| checkpoint::load_module(module, dir, name, device));
-    std::panic::catch_unwind(load).unwrap_or_else(|_| {
-        Err(Error::BadCheckpoint {
-            path: checkpoint::module_path(dir, name),
-            reason: "comes from another architecture (its module structure differs)".into(),
-        })
-    })
 }
 
 #[derive(Debug, Clone)]

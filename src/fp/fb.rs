@@ -23,15 +23,14 @@ use super::encoder::{MemEnc, MemEncConfig};
 use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
-use super::{Agent, FoundationPolicy, Metrics, Policy};
+use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::{Error, Result};
 use burn::config::Config;
-use burn::grad_clipping::GradientClippingConfig;
 use burn::module::{AutodiffModule, Module};
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::activation::softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Int, Tensor, TensorData};
@@ -273,13 +272,7 @@ impl FbConfig {
         if let Some(actor) = &actor {
             let _ = super::checkpoint::shapes(actor);
         }
-        let adam = || {
-            let c = AdamConfig::new().with_epsilon(1e-8);
-            match self.grad_clamp {
-                Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
-                None => c,
-            }
-        };
+        let adam = || super::nets::adam(self.grad_clamp);
         Ok(Fb {
             config: self.clone(),
             target: nets.valid(),
@@ -484,18 +477,6 @@ impl<B: AutodiffBackend> Fb<B> {
         self.target = polyak::<B, FbNets<B>>(self.target.clone(), &self.nets, cfg.tau);
         Ok(Metrics(metrics))
     }
-
-    fn check_goals(&self, goals: &Tensor<B::InnerBackend, 2>, what: &str) -> Result<()> {
-        let [_, g] = goals.dims();
-        if g != self.config.goal_dim {
-            return Err(Error::Shape {
-                what: what.into(),
-                expected: format!("[n, {}]", self.config.goal_dim),
-                got: format!("{:?}", goals.dims()),
-            });
-        }
-        Ok(())
-    }
 }
 
 impl<B: AutodiffBackend> Agent<B> for Fb<B> {
@@ -558,14 +539,12 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
         goals: Tensor<B::InnerBackend, 2>,
         rewards: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
-        self.check_goals(&goals, "FB z-inference goals")?;
-        if rewards.dims() != [goals.dims()[0], 1] {
-            return Err(Error::Shape {
-                what: "FB z-inference rewards".into(),
-                expected: format!("[{}, 1]", goals.dims()[0]),
-                got: format!("{:?}", rewards.dims()),
-            });
-        }
+        check_labels(
+            &goals,
+            Some(&rewards),
+            self.config.goal_dim,
+            "FB z-inference",
+        )?;
         let b = self.nets.b.valid().forward(goals);
         Ok(fb_infer_z(b, rewards))
     }
@@ -576,7 +555,7 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
         goal: Tensor<B::InnerBackend, 2>,
         _current: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
-        self.check_goals(&goal, "FB goal")?;
+        check_labels(&goal, None, self.config.goal_dim, "FB goal-reaching")?;
         Ok(self.nets.b.valid().forward(goal))
     }
 }

@@ -45,15 +45,14 @@ use super::losses::{
 };
 use super::nets::{PhiNet, PhiNetConfig, smoothed_sample};
 use super::polyak::polyak;
-use super::{Agent, FoundationPolicy, Metrics, Policy};
+use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::{Error, Result};
 use burn::config::Config;
-use burn::grad_clipping::GradientClippingConfig;
 use burn::module::{AutodiffModule, Module, Param};
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::activation::softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Int, Tensor, TensorData};
@@ -228,13 +227,7 @@ impl HilpConfig {
             let _ = super::checkpoint::shapes(actor);
         }
         let _ = super::checkpoint::shapes(&phi);
-        let adam = || {
-            let c = AdamConfig::new().with_epsilon(1e-8);
-            match self.grad_clamp {
-                Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
-                None => c,
-            }
-        };
+        let adam = || super::nets::adam(self.grad_clamp);
         Ok(Hilp {
             config: self.clone(),
             phi_target: phi.valid(),
@@ -537,18 +530,6 @@ impl<B: AutodiffBackend> Hilp<B> {
         Ok(Metrics(metrics))
     }
 
-    fn check_goals(&self, goals: &Tensor<B::InnerBackend, 2>, what: &str) -> Result<()> {
-        let [_, g] = goals.dims();
-        if g != self.config.goal_dim {
-            return Err(Error::Shape {
-                what: what.into(),
-                expected: format!("[n, {}]", self.config.goal_dim),
-                got: format!("{:?}", goals.dims()),
-            });
-        }
-        Ok(())
-    }
-
     /// Writes φ, φ̄, the running mean, ψ, ψ̄ and the actor into `dir` as Burn MessagePack
     /// records, each atomically (temporary file, then rename).
     fn save_nets(&self, dir: &std::path::Path) -> Result<()> {
@@ -614,7 +595,6 @@ impl<B: AutodiffBackend> Agent<B> for Hilp<B> {
                 self.psi.valid(),
                 self.config.discrete_actions,
             ),
-            discrete_actions: self.config.discrete_actions,
         }
     }
 
@@ -659,14 +639,12 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Hilp<B> {
         goals: Tensor<B::InnerBackend, 2>,
         rewards: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
-        self.check_goals(&goals, "HILP z-inference goals")?;
-        if rewards.dims() != [goals.dims()[0], 1] {
-            return Err(Error::Shape {
-                what: "HILP z-inference rewards".into(),
-                expected: format!("[{}, 1]", goals.dims()[0]),
-                got: format!("{:?}", rewards.dims()),
-            });
-        }
+        check_labels(
+            &goals,
+            Some(&rewards),
+            self.config.goal_dim,
+            "HILP z-inference",
+        )?;
         hilp_infer_z(self.features(goals), rewards)
     }
 
@@ -677,8 +655,13 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Hilp<B> {
         goal: Tensor<B::InnerBackend, 2>,
         current: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
-        self.check_goals(&goal, "HILP goal")?;
-        self.check_goals(&current, "HILP current observation")?;
+        check_labels(&goal, None, self.config.goal_dim, "HILP goal-reaching")?;
+        check_labels(
+            &current,
+            None,
+            self.config.goal_dim,
+            "HILP goal-reaching current",
+        )?;
         if goal.dims() != current.dims() {
             return Err(Error::Shape {
                 what: "HILP current observation".into(),
@@ -696,13 +679,12 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Hilp<B> {
 #[derive(Debug, Clone)]
 pub struct HilpPolicy<B: Backend> {
     inner: FbPolicy<B>,
-    discrete_actions: Option<usize>,
 }
 
 impl<B: Backend> HilpPolicy<B> {
     /// Number of discrete actions, if discrete.
     pub fn discrete_actions(&self) -> Option<usize> {
-        self.discrete_actions
+        self.inner.discrete_actions()
     }
 }
 
@@ -735,7 +717,7 @@ impl<B: Backend> Policy<B> for HilpPolicy<B> {
         z: Option<Tensor<B, 2>>,
         state: Self::State,
     ) -> Result<(Tensor<B, 2>, Self::State)> {
-        if self.discrete_actions.is_some() {
+        if self.discrete_actions().is_some() {
             return Err(Error::InvalidConfig(
                 "the discrete HILP scores candidate actions on critic windows: act with \
                  act_window (re-conditioning, §9)"

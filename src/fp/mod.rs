@@ -48,6 +48,37 @@ impl<B: Backend> Metrics<B> {
     }
 }
 
+/// Checks that `goals` is `[n, goal_dim]` and, when given, that `rewards` is `[n, 1]` — the
+/// inputs of z-inference (`what` names the agent in the error).
+///
+/// # Errors
+/// [`crate::Error::Shape`] otherwise.
+pub fn check_labels<B: Backend>(
+    goals: &Tensor<B, 2>,
+    rewards: Option<&Tensor<B, 2>>,
+    goal_dim: usize,
+    what: &str,
+) -> Result<()> {
+    let [n, g] = goals.dims();
+    if g != goal_dim {
+        return Err(crate::Error::Shape {
+            what: format!("{what} goals"),
+            expected: format!("[n, {goal_dim}]"),
+            got: format!("{:?}", goals.dims()),
+        });
+    }
+    if let Some(r) = rewards
+        && r.dims() != [n, 1]
+    {
+        return Err(crate::Error::Shape {
+            what: format!("{what} rewards"),
+            expected: format!("[{n}, 1]"),
+            got: format!("{:?}", r.dims()),
+        });
+    }
+    Ok(())
+}
+
 /// An agent trained offline on sampled windows ([`TensorBatch`], `algorithms.md` §2.2).
 pub trait Agent<B: AutodiffBackend> {
     /// The inference-time policy (inner backend, no autodiff).
