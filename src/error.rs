@@ -107,6 +107,14 @@ pub enum Error {
     /// A JSON input (e.g. for `fpmem env replay`) that does not parse.
     #[error("bad input: {0}")]
     BadInput(String),
+    /// MuJoCo could not load or simulate a model (a missing or changed MJCF file, a compile
+    /// error, a physics error).
+    #[error("MuJoCo: {0}")]
+    Mujoco(String),
+    /// A DeepMind-Control domain was asked for, but MuJoCo is not available: either this build
+    /// lacks the `mujoco` feature or `scripts/setup-mujoco.sh` has not been run.
+    #[error("{0}")]
+    MujocoUnavailable(String),
     /// An I/O error, with the path it happened on.
     #[error("I/O error on {}: {source}", path.display())]
     Io {

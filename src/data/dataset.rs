@@ -2,7 +2,7 @@
 
 use super::episode::Episode;
 use super::npz::{self, episode_file_name, parse_episode_file_name, utc_stamp};
-use crate::envs::{ActionSpace, EnvSpec};
+use crate::envs::{ActionSpace, ContextualEnv, EnvSpec, Transition};
 use crate::{Error, Result};
 use serde::Serialize;
 use std::fmt;
@@ -191,6 +191,79 @@ impl Dataset {
             state_dim,
             transitions,
         })
+    }
+
+    /// Keeps only the observation columns `cols` of every episode (e.g. the occluded view of a
+    /// full-observation ExORL dataset). Errors on an empty list or a column out of range.
+    pub fn select_observation_columns(&mut self, cols: &[usize]) -> Result<()> {
+        let here = self
+            .root
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("<in-memory dataset>"));
+        if cols.is_empty() {
+            return Err(bad_dataset(&here, "no observation columns selected"));
+        }
+        if let Some(&c) = cols.iter().find(|&&c| c >= self.obs_dim) {
+            return Err(bad_dataset(
+                &here,
+                format!(
+                    "observation column {c} out of range (width {})",
+                    self.obs_dim
+                ),
+            ));
+        }
+        for ep in &mut self.episodes {
+            ep.select_observation_columns(cols);
+        }
+        self.obs_dim = cols.len();
+        Ok(())
+    }
+
+    /// Makes the dataset fit `env`: where the environment observes a column subset of the
+    /// stored observation ([`ContextualEnv::observation_columns`], e.g. `walker-occluded` on a
+    /// full-state ExORL walker dataset) the columns are selected; then
+    /// [`check_compatible`](Self::check_compatible).
+    pub fn fit_to_env(&mut self, env: &dyn ContextualEnv) -> Result<()> {
+        if let Some((full, cols)) = env.observation_columns()
+            && self.obs_dim == full
+            && full != cols.len()
+        {
+            self.select_observation_columns(&cols)?;
+        }
+        self.check_compatible(env.spec())
+    }
+
+    /// Replaces every stored reward by task `task`'s reward, recomputed from the stored states
+    /// (`reward[t]` = the reward of the transition `state[t-1] --action[t]--> state[t]`;
+    /// `reward[0]` stays 0). This is how ExORL data are relabelled for any task.
+    ///
+    /// Errors: an unknown task, a dataset that does not fit the environment, a stored action
+    /// the environment rejects.
+    pub fn relabel(&mut self, env: &dyn ContextualEnv, task: &str) -> Result<()> {
+        self.check_compatible(env.spec())?;
+        if !env.spec().tasks.iter().any(|t| t == task) {
+            return Err(crate::envs::unknown_task(env.spec(), task));
+        }
+        let space = env.spec().action_space.clone();
+        for (e, ep) in self.episodes.iter_mut().enumerate() {
+            let mut rewards = vec![0.0f32; ep.rows()];
+            for t in 1..ep.rows() {
+                let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
+                    Error::BadInput(format!("episode {e}, row {t}: stored action does not fit"))
+                })?;
+                let r = env.task_reward(
+                    task,
+                    &Transition {
+                        state: ep.state(t - 1),
+                        action: &action,
+                        next_state: ep.state(t),
+                    },
+                )?;
+                rewards[t] = r as f32;
+            }
+            ep.set_rewards(rewards);
+        }
+        Ok(())
     }
 
     /// The directory (or file) it was loaded from; `None` for an in-memory dataset.

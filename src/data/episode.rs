@@ -142,6 +142,25 @@ impl Episode {
         Ok(Episode { parts, rows })
     }
 
+    /// Keeps only the observation columns `cols` (each `< obs_dim`, at least one).
+    pub(crate) fn select_observation_columns(&mut self, cols: &[usize]) {
+        let w = self.parts.obs_dim;
+        let obs = self
+            .parts
+            .observations
+            .chunks_exact(w)
+            .flat_map(|row| cols.iter().map(move |&c| row[c]))
+            .collect();
+        self.parts.observations = obs;
+        self.parts.obs_dim = cols.len();
+    }
+
+    /// Replaces the rewards (`rows()` values; `rewards[0]` is the dummy row).
+    pub(crate) fn set_rewards(&mut self, rewards: Vec<f32>) {
+        debug_assert_eq!(rewards.len(), self.rows);
+        self.parts.rewards = rewards;
+    }
+
     /// Gives the arrays back.
     pub fn into_parts(self) -> EpisodeParts {
         self.parts

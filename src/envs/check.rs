@@ -3,7 +3,8 @@
 //! It runs seeded random-action episodes and verifies: the same seed gives the same trajectory;
 //! observations lie in the observation space; nothing is NaN/Inf; episodes end by the maximum
 //! length and refuse further steps; `state()` / `set_state()` round-trips and reproduces the next
-//! transition; the first task's relabelled reward equals the step reward; bad actions and states
+//! transition (to 1e-9 relative: solver warm starts are not part of a physics state); the first
+//! task's relabelled reward equals the step reward; bad actions and states
 //! are rejected with errors.
 
 use super::{Action, ActionSpace, ContextualEnv, Step, Transition};
@@ -236,8 +237,14 @@ pub fn check_env(env: &mut dyn ContextualEnv, episodes: usize, seed: u64) -> Che
                         return Err(format!("state() after set_state differs at step {}", t + 1));
                     }
                     let again = env.step(action).map_err(|e| format!("step failed: {e}"))?;
-                    if env.state() != *after
-                        || again.reward != step.reward
+                    // Physics engines keep solver warm starts outside the state (MuJoCo's
+                    // qacc_warmstart, dmc.md §2.5), so a restored step may differ at solver
+                    // tolerance; anything beyond 1e-9 (relative) is a real difference.
+                    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()));
+                    let same_state = env.state().len() == after.len()
+                        && env.state().iter().zip(after).all(|(&a, &b)| close(a, b));
+                    if !same_state
+                        || !close(again.reward, step.reward)
                         || again.terminated != step.terminated
                     {
                         return Err(format!(

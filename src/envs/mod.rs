@@ -11,6 +11,7 @@
 //! ```
 
 pub mod check;
+pub mod dmc;
 pub mod numpy_rng;
 pub mod popgym;
 pub mod replay;
@@ -71,6 +72,9 @@ impl Default for DynamicsContext {
 pub struct EnvOptions {
     /// The dynamics context (default K = 1).
     pub dynamics: DynamicsContext,
+    /// Options of the DeepMind-Control domains (ignored by the POPGym environments).
+    #[serde(default)]
+    pub dmc: dmc::DmcOptions,
 }
 
 impl EnvOptions {
@@ -152,6 +156,13 @@ pub trait ContextualEnv: Send {
     /// the reward [`step`](Self::step) returned for that transition.
     fn task_reward(&self, task: &str, transition: &Transition<'_>) -> Result<f64>;
 
+    /// For environments whose observation is a column subset of a wider stored observation
+    /// (the occluded DeepMind-Control domains: ExORL datasets store the full one), the full
+    /// width and the kept columns. `None` (the default): datasets store exactly the observation.
+    fn observation_columns(&self) -> Option<(usize, Vec<usize>)> {
+        None
+    }
+
     /// Rewards of every task in `spec().tasks`, in that order.
     fn task_rewards(&self, transition: &Transition<'_>) -> Result<Vec<f64>> {
         self.spec()
@@ -224,7 +235,7 @@ pub(crate) fn validate_state_len(spec: &EnvSpec, state: &[f64]) -> Result<()> {
 }
 
 /// The error for a task name the environment does not have.
-pub(crate) fn unknown_task(spec: &EnvSpec, task: &str) -> Error {
+pub fn unknown_task(spec: &EnvSpec, task: &str) -> Error {
     Error::UnknownTask {
         env: spec.name.clone(),
         task: task.to_string(),
@@ -245,7 +256,9 @@ pub struct EnvInfo {
 
 /// Every environment the registry knows, in a stable order.
 pub fn registry() -> Vec<EnvInfo> {
-    popgym::registry()
+    let mut all = popgym::registry();
+    all.extend(dmc::registry());
+    all
 }
 
 /// Canonical names of every known environment.
@@ -259,6 +272,9 @@ pub fn names() -> Vec<&'static str> {
 pub fn make(name: &str, options: &EnvOptions) -> Result<Box<dyn ContextualEnv>> {
     options.validate()?;
     if let Some(env) = popgym::make(name, options)? {
+        return Ok(env);
+    }
+    if let Some(env) = dmc::make(name, options)? {
         return Ok(env);
     }
     Err(Error::UnknownEnv {
