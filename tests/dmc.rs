@@ -425,3 +425,27 @@ fn bad_input_is_a_clear_error() {
     assert!(matches!(e, Error::MujocoUnavailable(_)));
     assert!(e.to_string().contains("scripts/setup-mujoco.sh"), "{e}");
 }
+
+#[test]
+fn a_chosen_task_becomes_the_step_reward() {
+    let opts = options(1.0).with_task("run");
+    let mut env = envs::make("walker-occluded", &opts).unwrap();
+    assert_eq!(env.spec().tasks, ["run", "stand", "walk", "flip"]);
+    let mut reference = DmcEnv::new("walker", true, &options(1.0)).unwrap();
+    env.reset(Some(4));
+    reference.reset(Some(4));
+    for _ in 0..20 {
+        let a = Action::Continuous(vec![0.3, -0.2, 0.5, 0.1, -0.7, 0.9]);
+        let r = env.step(&a).unwrap().reward;
+        reference.step(&a).unwrap();
+        assert_eq!(
+            r,
+            reference.current_task_rewards()[2],
+            "run is the walker's third task"
+        );
+    }
+    let Err(e) = envs::make("walker", &options(1.0).with_task("swim")) else {
+        panic!("unknown task accepted")
+    };
+    assert!(matches!(e, Error::UnknownTask { .. }), "{e}");
+}

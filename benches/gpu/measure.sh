@@ -16,6 +16,17 @@ export CUDA_PATH=${CUDA_PATH:-/usr/local/cuda}
 export LD_LIBRARY_PATH=$CUDA_PATH/lib64:${LD_LIBRARY_PATH:-}
 step() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
 
+# CubeCL's compiled-kernel (PTX) and autotune caches in .cubecl-cache/ (git-ignored): a later
+# call that carries the folder back skips most of the first-call JIT compilation. The cache
+# comes back as $OUT/cubecl-cache.tar.gz; unpack it into .cubecl-cache/ and name it in `carry`.
+CACHE=${CUBECL_CACHE:-.cubecl-cache}
+mkdir -p "$CACHE"
+if [ ! -f cubecl.toml ]; then
+  printf '[compilation]\ncache = { file = "%s" }\n[autotune]\ncache = { file = "%s" }\n' \
+    "$(cd "$CACHE" && pwd)" "$(cd "$CACHE" && pwd)" > cubecl.toml
+fi
+echo "cubecl cache: $(du -sh "$CACHE" | cut -f1) at start" >> "$OUT/log.txt"
+
 step machine
 { nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
   python3 -c 'import torch; print("torch", torch.__version__, "cuda", torch.version.cuda, "cudnn", torch.backends.cudnn.version())'
@@ -67,4 +78,6 @@ if [ -n "$EXPERIMENT_ARGS" ]; then
   wait "$EXP_PID"
   tar czf "$OUT/popgym-runs.tar.gz" --exclude='*.mpk' --exclude='*.npz' runs/popgym 2>/dev/null
 fi
+tar czf "$OUT/cubecl-cache.tar.gz" -C "$CACHE" . 2>/dev/null
+echo "cubecl cache: $(du -sh "$CACHE" | cut -f1) at end" >> "$OUT/log.txt"
 step done

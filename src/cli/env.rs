@@ -69,10 +69,17 @@ pub fn run(cmd: EnvCommand) -> CliResult {
 
 fn list(json: bool) -> CliResult {
     let mut rows = Vec::new();
+    let mut unavailable = Vec::new();
     for info in envs::registry() {
-        let env = envs::make(info.name, &EnvOptions::default())?;
-        let spec = env.spec();
-        rows.push((info, spec.clone()));
+        match envs::make(info.name, &EnvOptions::default()) {
+            Ok(env) => rows.push((info, env.spec().clone())),
+            Err(e @ crate::Error::MujocoUnavailable(_)) => unavailable.push((info.name, e)),
+            Err(e) => return Err(e.into()),
+        }
+    }
+    if let Some((_, e)) = unavailable.first() {
+        let names: Vec<&str> = unavailable.iter().map(|(n, _)| *n).collect();
+        eprintln!("note: not listed ({}): {e}", names.join(", "));
     }
     if json {
         let v: Vec<_> = rows
@@ -112,15 +119,26 @@ fn list(json: bool) -> CliResult {
 }
 
 fn check_envs(args: CheckArgs) -> CliResult {
-    let names: Vec<String> = if args.names.is_empty() || args.names.iter().any(|n| n == "all") {
+    let all = args.names.is_empty() || args.names.iter().any(|n| n == "all");
+    let names: Vec<String> = if all {
         envs::names().into_iter().map(String::from).collect()
     } else {
         args.names
     };
     let options = EnvOptions::default().with_dynamics(args.dynamics);
     let mut failed = 0;
+    let mut checked = 0;
     for name in &names {
-        let mut env = envs::make(name, &options)?;
+        let mut env = match envs::make(name, &options) {
+            Ok(env) => env,
+            // `all` skips the MuJoCo domains in a build without them, saying why.
+            Err(e @ crate::Error::MujocoUnavailable(_)) if all => {
+                eprintln!("skipped {name}: {e}");
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        checked += 1;
         let report = check::check_env(env.as_mut(), args.episodes, args.seed);
         let status = if report.passed() { "ok" } else { "FAILED" };
         println!("{} ... {status}", report.env);
@@ -137,11 +155,11 @@ fn check_envs(args: CheckArgs) -> CliResult {
     if failed > 0 {
         eprintln!(
             "error: {failed} of {} environments failed the checks",
-            names.len()
+            checked
         );
         return Ok(1);
     }
-    println!("all {} environments passed", names.len());
+    println!("all {checked} environments passed");
     Ok(0)
 }
 

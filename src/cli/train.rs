@@ -3,7 +3,7 @@
 
 use super::CliResult;
 use super::backend::BackendKind;
-use crate::envs::{self, EnvOptions};
+use crate::envs;
 use crate::eval::{CheckpointScore, random_policy_mmer};
 use crate::memory::MemoryKind;
 use crate::train::{self, AgentKind, RunSummary, TrainConfig};
@@ -104,7 +104,7 @@ pub fn train_on(
 
 /// Prints a run's summary next to the random-policy floor of the same protocol.
 pub fn report(cfg: &TrainConfig, summary: &RunSummary) -> crate::Result<()> {
-    let mut env = envs::make(&cfg.env, &EnvOptions::default().with_dynamics(cfg.dynamics))?;
+    let mut env = envs::make(&cfg.env, &cfg.env_options())?;
     let floor = random_policy_mmer(
         env.as_mut(),
         1,

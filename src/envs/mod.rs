@@ -75,12 +75,22 @@ pub struct EnvOptions {
     /// Options of the DeepMind-Control domains (ignored by the POPGym environments).
     #[serde(default)]
     pub dmc: dmc::DmcOptions,
+    /// The task whose reward [`ContextualEnv::step`] returns (it becomes `spec().tasks[0]`;
+    /// the other tasks keep their order). `None`: the environment's default first task.
+    #[serde(default)]
+    pub task: Option<String>,
 }
 
 impl EnvOptions {
     /// Options with dynamics scale `k`.
     pub fn with_dynamics(mut self, k: f64) -> Self {
         self.dynamics.scale = k;
+        self
+    }
+
+    /// Options with task `task` as the step reward.
+    pub fn with_task(mut self, task: impl Into<String>) -> Self {
+        self.task = Some(task.into());
         self
     }
 
@@ -272,6 +282,12 @@ pub fn names() -> Vec<&'static str> {
 pub fn make(name: &str, options: &EnvOptions) -> Result<Box<dyn ContextualEnv>> {
     options.validate()?;
     if let Some(env) = popgym::make(name, options)? {
+        // The POPGym environments have one task each.
+        if let Some(task) = &options.task
+            && !env.spec().tasks.contains(task)
+        {
+            return Err(unknown_task(env.spec(), task));
+        }
         return Ok(env);
     }
     if let Some(env) = dmc::make(name, options)? {

@@ -22,6 +22,10 @@ pub struct TrainConfig {
     pub env: String,
     /// Dynamics scale K of the environment.
     pub dynamics: f64,
+    /// The task whose reward labels z and scores the rollouts; `None`: the environment's first
+    /// task. Datasets of multi-task environments (the DeepMind-Control domains) are relabelled
+    /// for it from their stored physics states.
+    pub task: Option<String>,
     /// Memory model of F and π: `gru`, `s4d`, `transformer`, `stack`, `none`.
     pub memory: MemoryKind,
     /// Seed (data collection, sampling, initialisation, evaluation).
@@ -148,6 +152,7 @@ impl Default for TrainConfig {
             agent: AgentKind::Fb,
             env: "StatelessCartPoleHard".into(),
             dynamics: 1.0,
+            task: None,
             memory: MemoryKind::Gru,
             seed: 0,
             steps: 500_000,
@@ -299,6 +304,13 @@ impl TrainConfig {
             return bad("give a dataset or collect_episodes ≥ 1");
         }
         Ok(())
+    }
+
+    /// The environment options of this run: dynamics K and task.
+    pub fn env_options(&self) -> crate::envs::EnvOptions {
+        let mut o = crate::envs::EnvOptions::default().with_dynamics(self.dynamics);
+        o.task = self.task.clone();
+        o
     }
 
     /// The method's name in the paper's style: `fb-gru`, `fb-stack`, `hilp-stack`, `td3-gru`, …

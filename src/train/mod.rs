@@ -24,7 +24,7 @@ use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
 use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
-use crate::envs::{self, ContextualEnv, EnvOptions};
+use crate::envs::{self, ContextualEnv};
 use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
@@ -170,7 +170,9 @@ fn grad_clamp(cfg: &TrainConfig) -> Option<f32> {
 }
 
 /// Loads `cfg.dataset`, or collects `cfg.collect_episodes` random episodes into
-/// `dir/datasets`, and checks it against the environment.
+/// `dir/datasets`, and fits it to the environment ([`Dataset::fit_to_env`]: the occluded
+/// column subset of a full-observation ExORL dataset). A multi-task environment's dataset is
+/// relabelled for the run's task from the stored states.
 pub fn prepare_dataset(
     cfg: &TrainConfig,
     env: &mut dyn ContextualEnv,
@@ -195,7 +197,12 @@ pub fn prepare_dataset(
             }
         }
     };
-    ds.check_compatible(env.spec())?;
+    let mut ds = ds;
+    ds.fit_to_env(env)?;
+    if env.spec().tasks.len() > 1 {
+        let task = env.spec().tasks[0].clone();
+        ds.relabel(env, &task)?;
+    }
     Ok(ds)
 }
 
@@ -216,7 +223,7 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
     let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
     let z = agent.task_z(goals, rewards)?;
-    let options = EnvOptions::default().with_dynamics(cfg.dynamics);
+    let options = cfg.env_options();
     let mut envs = (0..cfg.eval_rollouts)
         .map(|_| envs::make(&cfg.env, &options))
         .collect::<Result<Vec<_>>>()?;
@@ -418,7 +425,7 @@ fn dispatch<B: AutodiffBackend>(
     device: &B::Device,
     start: u64,
 ) -> Result<RunSummary> {
-    let mut env = envs::make(&cfg.env, &EnvOptions::default().with_dynamics(cfg.dynamics))?;
+    let mut env = envs::make(&cfg.env, &cfg.env_options())?;
     let codec = IoCodec::new(env.spec())?;
     let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
     B::seed(device, cfg.seed.wrapping_add(start));
@@ -452,7 +459,7 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
             dir.display()
         )));
     };
-    let mut env = envs::make(&cfg.env, &EnvOptions::default().with_dynamics(cfg.dynamics))?;
+    let mut env = envs::make(&cfg.env, &cfg.env_options())?;
     let codec = IoCodec::new(env.spec())?;
     let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
     struct EvalTask<'a> {

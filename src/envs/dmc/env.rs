@@ -30,6 +30,8 @@ pub struct DmcEnv {
     /// running episode.
     scratch: RefCell<Physics>,
     k: f64,
+    /// Domain task index of each entry of `spec.tasks` (the chosen task first).
+    task_ids: Vec<usize>,
     occluded: Option<Vec<usize>>,
     rng: ChaCha8Rng,
     steps: usize,
@@ -94,6 +96,21 @@ impl DmcEnv {
         } else {
             domain.name().to_string()
         };
+        let domain_tasks = domain.tasks();
+        let mut task_ids: Vec<usize> = (0..domain_tasks.len()).collect();
+        if let Some(task) = &options.task {
+            let i =
+                domain_tasks
+                    .iter()
+                    .position(|t| t == task)
+                    .ok_or_else(|| Error::UnknownTask {
+                        env: domain.name().to_string(),
+                        task: task.clone(),
+                        known: domain_tasks.join(", "),
+                    })?;
+            task_ids.retain(|&j| j != i);
+            task_ids.insert(0, i);
+        }
         let spec = EnvSpec {
             name,
             observation_space: ObservationSpace::Box {
@@ -107,7 +124,7 @@ impl DmcEnv {
             },
             max_episode_steps: EPISODE_STEPS,
             state_dim: physics.state_dim(),
-            tasks: domain.tasks(),
+            tasks: task_ids.iter().map(|&i| domain_tasks[i].clone()).collect(),
         };
         // The scratch copy shares the scaled model (mj_setConst included).
         let (_, mut scratch) = load(domain.name(), options)?;
@@ -118,6 +135,7 @@ impl DmcEnv {
             physics,
             scratch: RefCell::new(scratch),
             k,
+            task_ids,
             occluded,
             rng: ChaCha8Rng::seed_from_u64(rand::random()),
             steps: 0,
@@ -154,11 +172,12 @@ impl DmcEnv {
             .unwrap_or_else(|| (0..self.domain.obs_dim()).collect())
     }
 
-    /// Every task's reward for the current data and the last step's control, as computed
-    /// online by [`step`](ContextualEnv::step).
+    /// Every task's reward (in `spec().tasks` order) for the current data and the last step's
+    /// control, as computed online by [`step`](ContextualEnv::step).
     pub fn current_task_rewards(&self) -> Vec<f64> {
-        (0..self.spec.tasks.len())
-            .map(|i| {
+        self.task_ids
+            .iter()
+            .map(|&i| {
                 self.domain
                     .reward(i, &self.physics, &self.last_ctrl, self.k)
             })
@@ -243,9 +262,8 @@ impl ContextualEnv for DmcEnv {
         }
         let reward = self
             .domain
-            .reward(0, &self.physics, &self.last_ctrl, self.k);
-        let state_ok = self.physics.state().iter().all(|x| x.is_finite());
-        if !state_ok {
+            .reward(self.task_ids[0], &self.physics, &self.last_ctrl, self.k);
+        if !self.physics.state_is_finite() {
             self.running = false;
             return Err(Error::Mujoco(format!(
                 "{}: the simulation diverged (non-finite state) at step {}",
@@ -275,7 +293,7 @@ impl ContextualEnv for DmcEnv {
 
     fn task_reward(&self, task: &str, transition: &Transition<'_>) -> Result<f64> {
         let i = self.task_index(task)?;
-        Ok(self.relabel(&[i], transition)?[0])
+        Ok(self.relabel(&[self.task_ids[i]], transition)?[0])
     }
 
     fn observation_columns(&self) -> Option<(usize, Vec<usize>)> {
@@ -283,7 +301,6 @@ impl ContextualEnv for DmcEnv {
     }
 
     fn task_rewards(&self, transition: &Transition<'_>) -> Result<Vec<f64>> {
-        let all: Vec<usize> = (0..self.spec.tasks.len()).collect();
-        self.relabel(&all, transition)
+        self.relabel(&self.task_ids, transition)
     }
 }

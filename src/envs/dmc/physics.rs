@@ -173,6 +173,16 @@ impl Physics {
         s
     }
 
+    /// Whether `qpos`, `qvel` and `act` are all finite.
+    pub fn state_is_finite(&self) -> bool {
+        let d = &self.data;
+        d.qpos()
+            .iter()
+            .chain(d.qvel())
+            .chain(d.act())
+            .all(|x| x.is_finite())
+    }
+
     /// Restores `qpos ‖ qvel ‖ act` the dm_control way (§2.5): reset, forward with actuation
     /// disabled, write the state, forward with actuation disabled. `ctrl` is zero afterwards.
     /// The caller checks the length.
