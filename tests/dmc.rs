@@ -449,3 +449,40 @@ fn a_chosen_task_becomes_the_step_reward() {
     };
     assert!(matches!(e, Error::UnknownTask { .. }), "{e}");
 }
+
+#[test]
+fn inertia_and_legacy_velocity_options() {
+    let mut opts = options(2.0);
+    let plain = DmcEnv::new("walker", false, &opts).unwrap();
+    opts.dmc.scale_inertia = true;
+    let scaled = DmcEnv::new("walker", false, &opts).unwrap();
+    let unit = DmcEnv::new("walker", false, &options(1.0)).unwrap();
+    let (i1, i2, i3) = (
+        unit.physics().model().body_inertia()[1],
+        plain.physics().model().body_inertia()[1],
+        scaled.physics().model().body_inertia()[1],
+    );
+    assert_eq!(i1, i2, "mass-only scaling leaves inertia alone");
+    for j in 0..3 {
+        assert!((i3[j] - 2.0 * i1[j]).abs() < 1e-12);
+    }
+    // Legacy "speed × K": the walker's walk reward sees K·vx. Compare at one state in motion.
+    let f = fixture("walker", 2.0);
+    let mut legacy_opts = options(2.0);
+    legacy_opts.dmc.legacy_velocity_scaling = true;
+    let mut legacy = DmcEnv::new("walker", false, &legacy_opts).unwrap();
+    let mut normal = DmcEnv::new("walker", false, &options(2.0)).unwrap();
+    legacy.set_state(&f.init_state).unwrap();
+    normal.set_state(&f.init_state).unwrap();
+    let mut differs = false;
+    for t in 0..f.actions.nrows() {
+        let a = Action::Continuous(f.actions.row(t).iter().map(|&x| x as f32).collect());
+        legacy.step(&a).unwrap();
+        normal.step(&a).unwrap();
+        let (l, n) = (legacy.current_task_rewards(), normal.current_task_rewards());
+        assert_eq!(l[0], n[0], "stand has no velocity term");
+        assert_eq!(l[3], n[3], "flip is not emulated");
+        differs |= (l[1] - n[1]).abs() > 1e-6;
+    }
+    assert!(differs, "walk reward should change under legacy scaling");
+}

@@ -26,6 +26,9 @@ pub struct TrainConfig {
     /// task. Datasets of multi-task environments (the DeepMind-Control domains) are relabelled
     /// for it from their stored physics states.
     pub task: Option<String>,
+    /// Options of the DeepMind-Control domains (`[dmc]` table: `quadruped_mask`,
+    /// `maze_reward`, `scale_inertia`, `legacy_velocity_scaling`, `suite_dir`).
+    pub dmc: crate::envs::dmc::DmcOptions,
     /// Memory model of F and π: `gru`, `s4d`, `transformer`, `stack`, `none`.
     pub memory: MemoryKind,
     /// Seed (data collection, sampling, initialisation, evaluation).
@@ -153,6 +156,7 @@ impl Default for TrainConfig {
             env: "StatelessCartPoleHard".into(),
             dynamics: 1.0,
             task: None,
+            dmc: Default::default(),
             memory: MemoryKind::Gru,
             seed: 0,
             steps: 500_000,
@@ -310,6 +314,7 @@ impl TrainConfig {
     pub fn env_options(&self) -> crate::envs::EnvOptions {
         let mut o = crate::envs::EnvOptions::default().with_dynamics(self.dynamics);
         o.task = self.task.clone();
+        o.dmc = self.dmc.clone();
         o
     }
 

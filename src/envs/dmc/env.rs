@@ -36,7 +36,6 @@ pub struct DmcEnv {
     rng: ChaCha8Rng,
     steps: usize,
     running: bool,
-    last_ctrl: Vec<f64>,
 }
 
 impl std::fmt::Debug for DmcEnv {
@@ -140,7 +139,6 @@ impl DmcEnv {
             rng: ChaCha8Rng::seed_from_u64(rand::random()),
             steps: 0,
             running: false,
-            last_ctrl: vec![0.0; nu],
         };
         env.physics.reset();
         Ok(env)
@@ -179,13 +177,17 @@ impl DmcEnv {
             .iter()
             .map(|&i| {
                 self.domain
-                    .reward(i, &self.physics, &self.last_ctrl, self.k)
+                    .reward(i, &self.physics, self.physics.data().ctrl(), self.k)
             })
             .collect()
     }
 
     fn observe(&self) -> Vec<f32> {
-        self.observation_f64().iter().map(|&x| x as f32).collect()
+        let full = self.full_observation();
+        match &self.occluded {
+            Some(cols) => cols.iter().map(|&c| full[c] as f32).collect(),
+            None => full.iter().map(|&x| x as f32).collect(),
+        }
     }
 
     fn ctrl_of(&self, action: &Action) -> Result<Vec<f64>> {
@@ -240,7 +242,6 @@ impl ContextualEnv for DmcEnv {
         self.physics.forward_without_actuation();
         self.steps = 0;
         self.running = true;
-        self.last_ctrl.iter_mut().for_each(|c| *c = 0.0);
         self.observe()
     }
 
@@ -252,17 +253,22 @@ impl ContextualEnv for DmcEnv {
                     .into(),
             });
         }
-        let ctrl = self.ctrl_of(action)?;
-        self.physics.step(&ctrl);
-        self.last_ctrl = ctrl;
+        validate_action(&self.spec, action)?;
+        let Action::Continuous(a) = action else {
+            unreachable!("validate_action accepts only continuous actions here");
+        };
+        self.physics.step_action(a);
         self.steps += 1;
         let truncated = self.steps >= EPISODE_STEPS;
         if truncated {
             self.running = false;
         }
-        let reward = self
-            .domain
-            .reward(self.task_ids[0], &self.physics, &self.last_ctrl, self.k);
+        let reward = self.domain.reward(
+            self.task_ids[0],
+            &self.physics,
+            self.physics.data().ctrl(),
+            self.k,
+        );
         if !self.physics.state_is_finite() {
             self.running = false;
             return Err(Error::Mujoco(format!(
@@ -287,7 +293,6 @@ impl ContextualEnv for DmcEnv {
         self.physics.restore(state);
         self.steps = 0;
         self.running = true;
-        self.last_ctrl.iter_mut().for_each(|c| *c = 0.0);
         Ok(self.observe())
     }
 

@@ -25,6 +25,8 @@ pub enum Obj {
 pub struct Physics {
     data: MjData<Box<MjModel>>,
     n_substeps: usize,
+    /// Actuator control ranges (copied once; dynamics scaling does not touch them).
+    ctrlrange: Vec<[f64; 2]>,
 }
 
 impl std::fmt::Debug for Physics {
@@ -45,9 +47,11 @@ impl Physics {
     pub fn from_xml_string(xml: &str, n_substeps: usize) -> Result<Physics> {
         let model = MjModel::from_xml_string(xml)
             .map_err(|e| Error::Mujoco(format!("the model does not compile: {e}")))?;
+        let ctrlrange = model.actuator_ctrlrange().to_vec();
         Ok(Physics {
             data: MjData::new(Box::new(model)),
             n_substeps,
+            ctrlrange,
         })
     }
 
@@ -198,12 +202,24 @@ impl Physics {
 
     /// Maps an action in `[-1, 1]^nu` affinely onto each actuator's control range (§2.1).
     pub fn map_action(&self, action: &[f64]) -> Vec<f64> {
-        self.model()
-            .actuator_ctrlrange()
+        self.ctrlrange
             .iter()
             .zip(action)
             .map(|(r, a)| r[0] + (a + 1.0) * (r[1] - r[0]) / 2.0)
             .collect()
+    }
+
+    /// One control step from an action in `[-1, 1]^nu`: [`map_action`](Self::map_action)
+    /// written straight into `ctrl`, then as [`step`](Self::step). The caller checks the width.
+    pub fn step_action(&mut self, action: &[f32]) {
+        let ctrl = self.data.ctrl_mut();
+        for ((c, &a), r) in ctrl.iter_mut().zip(action).zip(&self.ctrlrange) {
+            *c = r[0] + (a as f64 + 1.0) * (r[1] - r[0]) / 2.0;
+        }
+        for _ in 0..self.n_substeps {
+            self.data.step();
+        }
+        self.data.step1();
     }
 
     /// One control step (§2.3): `ctrl ← ctrl`, `mj_step` × substeps, then `mj_step1`.
