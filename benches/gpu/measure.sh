@@ -21,6 +21,8 @@ step() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
 # comes back as $OUT/cubecl-cache.tar.gz; unpack it into .cubecl-cache/ and name it in `carry`.
 CACHE=${CUBECL_CACHE:-.cubecl-cache}
 mkdir -p "$CACHE"
+# A cache brought back by an earlier call, carried in $BIN (e.g. .cuda-bin/cubecl-cache.tar.gz).
+[ -f "$BIN/cubecl-cache.tar.gz" ] && tar xzf "$BIN/cubecl-cache.tar.gz" -C "$CACHE"
 if [ ! -f cubecl.toml ]; then
   printf '[compilation]\ncache = { file = "%s" }\n[autotune]\ncache = { file = "%s" }\n' \
     "$(cd "$CACHE" && pwd)" "$(cd "$CACHE" && pwd)" > cubecl.toml

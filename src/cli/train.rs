@@ -126,11 +126,14 @@ pub fn report(cfg: &TrainConfig, summary: &RunSummary) -> crate::Result<()> {
         summary.best_iqm,
         floor.mean
     );
+    let (first, last) = summary.loss_first_last;
+    let loss = if first.is_nan() && last.is_nan() {
+        format!("{} not logged (fewer steps than log_every)", summary.main_loss)
+    } else {
+        format!("{} {first:.4} → {last:.4}", summary.main_loss)
+    };
     println!(
-        "{} {:.4} → {:.4}; {:.1} ms per learning step; run directory {}",
-        summary.main_loss,
-        summary.loss_first_last.0,
-        summary.loss_first_last.1,
+        "{loss}; {:.1} ms per learning step; run directory {}",
         summary.ms_per_step,
         summary.dir.display()
     );
