@@ -14,6 +14,8 @@
 //! - [`eval`]: metrics (IQM, mean ± std, MMER).
 //! - [`fp`]: foundation policies and their building blocks; [`baselines`]: the supervised
 //!   TD3-GRU baseline.
+//! - [`explore`]: dataset collection: URLB's RND explorer (DDPG + RND), random actions, and a
+//!   state-coverage measure.
 //! - [`report`]: the MMER table (Table 4) and learning curves from run directories.
 
 pub mod baselines;
@@ -22,6 +24,7 @@ pub mod data;
 pub mod envs;
 pub mod error;
 pub mod eval;
+pub mod explore;
 pub mod fp;
 pub mod memory;
 pub mod report;

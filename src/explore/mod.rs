@@ -1,0 +1,65 @@
+//! Exploration for collecting offline datasets (`fpmem collect`): URLB's RND explorer — DDPG
+//! trained on RND's intrinsic reward, with the settings of `dmc.md` §8.3 — and uniformly random
+//! actions, both writing ExORL-layout episodes; and a state-coverage measure to compare them.
+//!
+//! - [`rnd`]: the RND module (predictor, frozen target, batch-statistics normaliser, running
+//!   variance of the prediction error).
+//! - [`ddpg`]: URLB's DDPG (actor, double critic, target critic, the update).
+//! - [`replay`]: whole episodes, sampled as n-step transitions.
+//! - [`agent`]: [`RndConfig`] (URLB's defaults) and [`RndAgent`], which wires the three together
+//!   with the behaviour policy and the update schedule.
+//! - [`collect`](mod@collect): the [`Explorer`] trait, [`RandomExplorer`], and the loop that
+//!   writes the episodes.
+//! - [`coverage`]: distinct cells visited in a grid over a few physics-state coordinates.
+//! - [`init`]: orthogonal initialisation drawn on the host.
+//!
+//! Everything random (weights, action noise, replay sampling) comes from `ChaCha8Rng`s seeded by
+//! the collection seed, so on the ndarray backend a collection is reproducible from its seed.
+//!
+//! A CPU-sized run and its random baseline (`cargo build --release --features mujoco --bin
+//! fpmem`; URLB's settings except widths 256 and batch 256):
+//!
+//! ```text
+//! fpmem collect --env walker --dynamics 0.5 --policy rnd --episodes 20 --seed 0 \
+//!     --hidden 256 --batch 256 --out datasets-rnd
+//! fpmem collect --env walker --dynamics 0.5 --policy random --episodes 20 --seed 0 \
+//!     --out datasets-random
+//! ```
+//!
+//! Both print their coverage ([`coverage`]): on a 2-core CPU the RND run (588 s) visited 2634
+//! cells of the walker grid, the random one (3 s) 1669 (seeds 1, 2: 1699, 1694); random actions
+//! need about 80 episodes (2719 cells) to match RND's 20.
+//!
+//! ```
+//! use burn::backend::{Autodiff, NdArray};
+//! use fpmem::envs::{self, EnvOptions};
+//! use fpmem::explore::{Explorer, RndConfig};
+//! let mut env = envs::make("StatelessPendulumEasy", &EnvOptions::default()).unwrap();
+//! let spec = env.spec().clone();
+//! let cfg = RndConfig::new(spec.obs_dim(), spec.action_space.width())
+//!     .with_hidden(16)
+//!     .with_rnd_hidden(16)
+//!     .with_rnd_rep_dim(8)
+//!     .with_batch_size(8)
+//!     .with_seed_steps(10);
+//! let mut agent = cfg.init::<Autodiff<NdArray>>(&spec.action_space, &Default::default(), 0).unwrap();
+//! let obs = env.reset(Some(0));
+//! agent.begin_episode(&obs).unwrap();
+//! let action = Explorer::act(&mut agent, &obs).unwrap();
+//! let step = env.step(&action).unwrap();
+//! Explorer::observe(&mut agent, &step).unwrap();
+//! ```
+
+pub mod agent;
+pub mod collect;
+pub mod coverage;
+pub mod ddpg;
+pub mod init;
+pub mod replay;
+pub mod rnd;
+
+pub use agent::{RndAgent, RndConfig, RndMetrics};
+pub use collect::{CollectProgress, Explorer, RandomExplorer, collect};
+pub use coverage::{Coverage, CoverageGrid};
+pub use replay::{EpisodeReplay, NStepBatch, nstep_return};
+pub use rnd::{Rnd, RndNetConfig, RunningVar};
