@@ -27,8 +27,8 @@
 //! ```
 //!
 //! Both print their coverage ([`coverage`]): on a 2-core CPU the RND run (588 s) visited 2634
-//! cells of the walker grid, the random one (3 s) 1669 (seeds 1, 2: 1699, 1694); random actions
-//! need about 80 episodes (2719 cells) to match RND's 20.
+//! cells of the walker grid (seed 1: 2820), the random one (3 s) 1669 (seeds 1, 2: 1699, 1694);
+//! random actions need about 80 episodes (2719 cells) to match RND's 20.
 //!
 //! ```
 //! use burn::backend::{Autodiff, NdArray};
