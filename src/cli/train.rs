@@ -128,7 +128,10 @@ pub fn report(cfg: &TrainConfig, summary: &RunSummary) -> crate::Result<()> {
     );
     let (first, last) = summary.loss_first_last;
     let loss = if first.is_nan() && last.is_nan() {
-        format!("{} not logged (fewer steps than log_every)", summary.main_loss)
+        format!(
+            "{} not logged (fewer steps than log_every)",
+            summary.main_loss
+        )
     } else {
         format!("{} {first:.4} → {last:.4}", summary.main_loss)
     };
