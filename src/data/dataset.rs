@@ -246,7 +246,8 @@ impl Dataset {
         }
         let space = env.spec().action_space.clone();
         for (e, ep) in self.episodes.iter_mut().enumerate() {
-            let mut rewards = vec![0.0f32; ep.rows()];
+            let mut rewards = Vec::with_capacity(ep.rows());
+            rewards.push(0.0f32);
             for t in 1..ep.rows() {
                 let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
                     Error::BadInput(format!("episode {e}, row {t}: stored action does not fit"))
@@ -259,7 +260,7 @@ impl Dataset {
                         next_state: ep.state(t),
                     },
                 )?;
-                rewards[t] = r as f32;
+                rewards.push(r as f32);
             }
             ep.set_rewards(rewards);
         }

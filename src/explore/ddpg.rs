@@ -195,7 +195,7 @@ impl DdpgConfig {
         if self.obs_dim == 0 || self.action_dim == 0 || self.hidden == 0 {
             return bad("DDPG widths (observation, action, hidden) must be ≥ 1");
         }
-        if !(self.lr > 0.0) {
+        if self.lr.is_nan() || self.lr <= 0.0 {
             return bad("DDPG lr must be > 0");
         }
         if !(0.0..=1.0).contains(&self.tau) {
