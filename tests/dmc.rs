@@ -486,3 +486,45 @@ fn inertia_and_legacy_velocity_options() {
     }
     assert!(differs, "walk reward should change under legacy scaling");
 }
+
+#[test]
+fn a_tiny_fb_run_on_walker_scores_every_task_at_two_dynamics() {
+    use burn::backend::{Autodiff, NdArray};
+    let dir = std::env::temp_dir().join(format!("fpmem-dmc-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cfg = fpmem::train::TrainConfig::preset("tiny").unwrap();
+    cfg.env = "walker-occluded".into();
+    cfg.task = Some("walk".into());
+    cfg.dynamics = 1.5;
+    cfg.steps = 10;
+    cfg.eval_every = 10;
+    cfg.log_every = 5;
+    cfg.eval_rollouts = 1;
+    cfg.z_labels = 100;
+    cfg.collect_episodes = 2;
+    cfg.batch_size = 8;
+    cfg.window = 4;
+    cfg.eval_tasks = vec!["all".into()];
+    cfg.eval_dynamics = vec![1.0, 2.0];
+    let summary = fpmem::train::run::<Autodiff<NdArray>>(&cfg, &dir, &Default::default()).unwrap();
+    assert_eq!(summary.evals.len(), 2);
+    let text = std::fs::read_to_string(dir.join("evals_grid.jsonl")).unwrap();
+    let cells: Vec<fpmem::train::GridEvalRecord> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        cells.len(),
+        2 * 2 * 4,
+        "2 evaluations × 2 K × 4 walker tasks"
+    );
+    let tasks: Vec<&str> = cells[..4].iter().map(|c| c.task.as_str()).collect();
+    assert_eq!(tasks, ["walk", "stand", "run", "flip"]);
+    for c in &cells {
+        assert!((0.0..=1000.0).contains(&c.iqm), "{c:?}");
+    }
+    // The run collected its two random episodes into its own dataset folder.
+    let ds = Dataset::load(dir.join("datasets")).unwrap();
+    assert_eq!(ds.num_transitions(), 2000);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -248,3 +248,43 @@ fn training_is_deterministic_given_a_seed_on_ndarray() {
     );
     let _ = std::fs::remove_dir_all(&c);
 }
+
+#[test]
+fn evaluation_grid_scores_every_task_at_every_dynamics() {
+    let _guard = serial();
+    let dir = tempdir("grid-eval");
+    let mut cfg = micro("StatelessPendulumHard");
+    cfg.eval_tasks = vec!["all".into()];
+    cfg.eval_dynamics = vec![0.5, 2.0];
+    let device = Default::default();
+    let summary = train::run::<AB>(&cfg, &dir, &device).unwrap();
+    let text = std::fs::read_to_string(dir.join("evals_grid.jsonl")).unwrap();
+    let cells: Vec<train::GridEvalRecord> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Three evaluations (0, 20, 40) × two K × the env's one task.
+    assert_eq!(cells.len(), 6);
+    let ks: Vec<f64> = cells.iter().map(|c| c.dynamics).collect();
+    assert_eq!(ks, [0.5, 2.0, 0.5, 2.0, 0.5, 2.0]);
+    assert!(
+        cells
+            .iter()
+            .all(|c| c.returns.len() == 2 && c.task == "default")
+    );
+    // Heavier dynamics change the returns of the same checkpoint and seeds.
+    assert_ne!(cells[4].returns, cells[5].returns);
+    // The run's own evaluation is unchanged by the grid (same as K = 1 alone).
+    assert_eq!(summary.evals.len(), 3);
+    // Resuming from step 20 keeps the grid lines up to 20 and re-adds the rest once.
+    std::fs::write(dir.join("checkpoint/step"), "20").unwrap();
+    train::resume::<AB>(&dir, &device).unwrap();
+    let steps = steps_of(&dir.join("evals_grid.jsonl"));
+    assert_eq!(steps, [0, 0, 20, 20, 40, 40]);
+    // An impossible K is refused.
+    cfg.eval_dynamics = vec![0.0];
+    assert!(matches!(
+        train::run::<AB>(&cfg, &dir, &device),
+        Err(Error::InvalidConfig(_))
+    ));
+}

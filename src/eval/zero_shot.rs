@@ -26,6 +26,20 @@ pub fn labelled_goals(
     n: usize,
     seed: u64,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
+    labelled_goals_with(ds, codec, n, seed, |ep, t| Ok(ep.rewards()[t]))
+}
+
+/// [`labelled_goals`] with the reward of each drawn transition (episode, row `t ≥ 1`) computed
+/// by `reward` instead of read from the dataset — e.g. another task's reward recomputed from the
+/// stored states by an environment at another dynamics K. Same draws as [`labelled_goals`] for
+/// the same seed.
+pub fn labelled_goals_with(
+    ds: &Dataset,
+    codec: &IoCodec,
+    n: usize,
+    seed: u64,
+    mut reward: impl FnMut(&crate::data::Episode, usize) -> Result<f32>,
+) -> Result<(Vec<f32>, Vec<f32>)> {
     let total = ds.num_transitions();
     if total == 0 {
         return Err(Error::InvalidConfig(
@@ -49,7 +63,7 @@ pub fn labelled_goals(
         let t = k - start + 1;
         let ep = &ds.episodes()[e];
         codec.encode_obs_into(ep.observation(t), &mut goals);
-        rewards.push(ep.rewards()[t]);
+        rewards.push(reward(ep, t)?);
     }
     Ok((goals, rewards))
 }

@@ -39,6 +39,15 @@ pub struct TrainConfig {
     pub eval_every: u64,
     /// Rollouts per evaluation.
     pub eval_rollouts: usize,
+    /// Extra evaluations at every checkpoint, one line each in `evals_grid.jsonl`: every task
+    /// of `eval_tasks` (`["all"]`: every task of the environment; empty: the run's task) at
+    /// every K of `eval_dynamics` (empty: the run's K). For foundation policies z is re-inferred
+    /// for each (task, K) from `z_labels` dataset states whose rewards the environment at that K
+    /// recomputes from the stored states; TD3 (trained for one task) is scored on its own task
+    /// only. Both empty: no grid.
+    pub eval_tasks: Vec<String>,
+    /// The dynamics K of the evaluation grid (see `eval_tasks`).
+    pub eval_dynamics: Vec<f64>,
     /// Reward-labelled states for z-inference at every evaluation.
     pub z_labels: usize,
     /// Log training metrics every this many steps.
@@ -162,6 +171,8 @@ impl Default for TrainConfig {
             steps: 500_000,
             eval_every: 20_000,
             eval_rollouts: 10,
+            eval_tasks: Vec::new(),
+            eval_dynamics: Vec::new(),
             z_labels: 10_000,
             log_every: 1_000,
             dataset: None,
@@ -303,6 +314,13 @@ impl TrainConfig {
         }
         if self.d_latent == 0 || self.d_model == 0 || self.d_head == 0 || self.d_backward == 0 {
             return bad("network widths must be ≥ 1");
+        }
+        if self
+            .eval_dynamics
+            .iter()
+            .any(|k| !(k.is_finite() && *k > 0.0))
+        {
+            return bad("every eval_dynamics K must be a finite number > 0");
         }
         if self.dataset.is_none() && self.collect_episodes == 0 {
             return bad("give a dataset or collect_episodes ≥ 1");

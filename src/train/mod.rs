@@ -4,14 +4,14 @@
 //! reward-labelled dataset states and score zero-shot rollouts (`algorithms.md` §8, §9, §12).
 //!
 //! A run directory holds `config.toml`, `metrics.jsonl` (training scalars every `log_every`
-//! steps), `evals.jsonl` (one line per evaluation: step, returns, IQM, mean) and
-//! `checkpoint/` (the networks at the last evaluation and the file `step`). A checkpoint is
+//! steps), `evals.jsonl` (one line per evaluation: step, returns, IQM, mean), with
+//! `eval_tasks` / `eval_dynamics` set also `evals_grid.jsonl` (one line per evaluation, task and
+//! K: [`GridEvalRecord`]), and `checkpoint/` (the networks at the last evaluation and the file `step`). A checkpoint is
 //! written into a fresh folder which then replaces the old one, so a crash leaves either the
 //! old or the new checkpoint whole; a NaN/Inf loss stops the run before anything is saved.
 //!
 //! **Resuming** ([`resume`]): the run continues from the step in `checkpoint/step` with the
-//! configuration in `config.toml`; lines of `metrics.jsonl` / `evals.jsonl` after that step are
-//! dropped. Decision: optimiser moments are not stored (Adam restarts its moment estimates)
+//! configuration in `config.toml`; lines of the JSONL files after that step are dropped. Decision: optimiser moments are not stored (Adam restarts its moment estimates)
 //! and the sampler and device RNGs are re-seeded from `(seed, step)`, so a resumed run is
 //! deterministic but not bit-identical to an uninterrupted one.
 
@@ -25,7 +25,7 @@ use crate::cli::progress;
 use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv};
-use crate::eval::zero_shot::{MemoryMode, labelled_goals, rollout};
+use crate::eval::zero_shot::{MemoryMode, labelled_goals, labelled_goals_with, rollout};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
@@ -50,6 +50,103 @@ pub struct EvalRecord {
     pub iqm: f64,
     /// Mean of the returns.
     pub mean: f64,
+}
+
+/// One evaluation of the grid of `eval_tasks` × `eval_dynamics` (`evals_grid.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GridEvalRecord {
+    /// Learning step.
+    pub step: u64,
+    /// The task scored.
+    pub task: String,
+    /// The dynamics K of the evaluation environments.
+    pub dynamics: f64,
+    /// Return of each rollout.
+    pub returns: Vec<f64>,
+    /// IQM of the returns.
+    pub iqm: f64,
+    /// Mean of the returns.
+    pub mean: f64,
+}
+
+/// The (task, K) pairs of a run's evaluation grid, in file order (K outer, task inner); empty
+/// when neither `eval_tasks` nor `eval_dynamics` is set.
+pub fn eval_grid(cfg: &TrainConfig, env_tasks: &[String]) -> Vec<(String, f64)> {
+    if cfg.eval_tasks.is_empty() && cfg.eval_dynamics.is_empty() {
+        return Vec::new();
+    }
+    let own = env_tasks.first().cloned().unwrap_or_default();
+    let tasks: Vec<String> = if cfg.agent == AgentKind::Td3 || cfg.eval_tasks.is_empty() {
+        vec![own]
+    } else if cfg.eval_tasks.iter().any(|t| t == "all") {
+        env_tasks.to_vec()
+    } else {
+        cfg.eval_tasks.clone()
+    };
+    let ks = if cfg.eval_dynamics.is_empty() {
+        vec![cfg.dynamics]
+    } else {
+        cfg.eval_dynamics.clone()
+    };
+    ks.iter()
+        .flat_map(|&k| tasks.iter().map(move |t| (t.clone(), k)))
+        .collect()
+}
+
+/// Evaluates an agent on `task` at dynamics `k` (one cell of the evaluation grid): z from
+/// `cfg.z_labels` dataset states labelled with `task`'s reward recomputed from the stored
+/// states by the environment at `k`, then `cfg.eval_rollouts` zero-shot rollouts at `k`.
+pub fn evaluate_on<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    ds: &Dataset,
+    eval_index: u64,
+    task: &str,
+    k: f64,
+) -> Result<Vec<f64>> {
+    let mut cell = cfg.clone();
+    cell.task = Some(task.to_string());
+    cell.dynamics = k;
+    let options = cell.env_options();
+    let labeller = envs::make(&cfg.env, &options)?;
+    let space = labeller.spec().action_space.clone();
+    let device = agent.device().clone();
+    let (goals, rewards) = labelled_goals_with(
+        ds,
+        codec,
+        cfg.z_labels,
+        cfg.seed ^ (0xE7A1 + eval_index),
+        |ep, t| {
+            let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
+                Error::BadInput(format!("row {t}: stored action does not fit the env"))
+            })?;
+            let r = labeller.task_reward(
+                task,
+                &crate::envs::Transition {
+                    state: ep.state(t - 1),
+                    action: &action,
+                    next_state: ep.state(t),
+                },
+            )?;
+            Ok(r as f32)
+        },
+    )?;
+    let n = rewards.len();
+    let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
+    let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
+    let z = agent.task_z(goals, rewards)?;
+    let mut envs = (0..cfg.eval_rollouts)
+        .map(|_| envs::make(&cfg.env, &options))
+        .collect::<Result<Vec<_>>>()?;
+    let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
+        .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
+        .collect();
+    let mode = match cfg.eval_memory {
+        EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
+        EvalMemory::Carried => MemoryMode::Carried,
+    };
+    rollout(&agent.policy(), codec, &mut envs, &seeds, z, mode, &device)
 }
 
 /// What a finished run reports.
@@ -252,7 +349,7 @@ pub fn run<B: AutodiffBackend>(
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let cfg_text = toml::to_string(cfg).map_err(|e| Error::InvalidConfig(e.to_string()))?;
     write_atomic(&dir.join("config.toml"), &cfg_text)?;
-    for name in ["metrics.jsonl", "evals.jsonl"] {
+    for name in ["metrics.jsonl", "evals.jsonl", "evals_grid.jsonl"] {
         let p = dir.join(name);
         if p.exists() {
             std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
@@ -287,6 +384,7 @@ pub fn resume<B: AutodiffBackend>(dir: &Path, device: &B::Device) -> Result<RunS
     };
     truncate_jsonl(&dir.join("metrics.jsonl"), step)?;
     truncate_jsonl(&dir.join("evals.jsonl"), step)?;
+    truncate_jsonl(&dir.join("evals_grid.jsonl"), step)?;
     dispatch::<B>(&cfg, dir, device, step)
 }
 
@@ -499,6 +597,8 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     let device = agent.device().clone();
     let metrics_path = dir.join("metrics.jsonl");
     let evals_path = dir.join("evals.jsonl");
+    let grid_path = dir.join("evals_grid.jsonl");
+    let grid = eval_grid(cfg, &envs::make(&cfg.env, &cfg.env_options())?.spec().tasks);
     let mut evals: Vec<EvalRecord> = Vec::new();
     if start > 0 {
         agent.load(&dir.join(CHECKPOINT))?;
@@ -571,6 +671,21 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
             )?;
             bar.set_message(format!("iqm {:.3}", rec.iqm));
             evals.push(rec);
+            for (task, k) in &grid {
+                let returns = evaluate_on(&agent, cfg, codec, ds, step / cfg.eval_every, task, *k)?;
+                let cell = GridEvalRecord {
+                    step,
+                    task: task.clone(),
+                    dynamics: *k,
+                    iqm: iqm(&returns)?,
+                    mean: mean(&returns)?,
+                    returns,
+                };
+                append_line(
+                    &grid_path,
+                    &serde_json::to_string(&cell).map_err(|e| Error::BadInput(e.to_string()))?,
+                )?;
+            }
             save_checkpoint(&agent, dir, step)?;
         }
         if step == cfg.steps {
