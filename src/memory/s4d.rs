@@ -146,9 +146,11 @@ fn powers<B: Backend>(
     let e = exps.reshape([1, 1, m]);
     let mag = (dta_re.clone().unsqueeze_dim::<3>(2) * e.clone()).exp();
     let phase = dta_im.clone().unsqueeze_dim::<3>(2) * e;
-    // Reduce the phase to [-π, π] before cos/sin: l·Δ·Im A reaches hundreds of radians, where
-    // fast-math GPU sin/cos (CUDA) lose ~1e-4 absolute; the reduction is exact in value and
-    // has derivative 1 (round has zero gradient).
+    // Reduce the phase to [-π, π] before cos/sin: l·Δ·Im A reaches hundreds of radians at the
+    // paper's L, where fast-math GPU sin/cos lose accuracy; the reduction is exact in value and
+    // has derivative 1 (round has zero gradient). (At the conformance checks' tiny shapes the
+    // phases are small and this changes nothing: the CUDA step ≡ sequence gap of ~1e-4 there
+    // has another cause, see BENCHMARKS.md.)
     let tau = std::f32::consts::TAU;
     let phase = phase.clone() - (phase / tau).round() * tau;
     (mag.clone() * phase.clone().cos(), mag * phase.sin())
