@@ -108,15 +108,10 @@ impl<B: Backend> Critic<B> {
     }
 }
 
-/// The n-step TD target `y = R + Γ · min(q̄_1, q̄_2)`; all `[N, 1]`.
-pub fn critic_target<B: Backend>(
-    reward: Tensor<B, 2>,
-    discount: Tensor<B, 2>,
-    q1_bar: Tensor<B, 2>,
-    q2_bar: Tensor<B, 2>,
-) -> Tensor<B, 2> {
-    reward + discount * q1_bar.min_pair(q2_bar)
-}
+/// The n-step TD target `y = R + Γ · min(q̄_1, q̄_2)`; all `[N, 1]`: TD3's target
+/// ([`td3_target`](crate::baselines::td3::td3_target)) with the n-step return as `r` and `γⁿ`
+/// as the discount.
+pub use crate::baselines::td3::td3_target as critic_target;
 
 /// URLB's `TruncatedNormal(μ, σ).sample(clip)`: `clamp(μ + n, −1 + 1e-6, 1 − 1e-6)` with
 /// `n = σ·ε` (`eps: [N, A]` standard normals), clamped to `±clip` when `clip` is given; the

@@ -24,7 +24,7 @@ use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
 use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
-use crate::envs::{self, ContextualEnv};
+use crate::envs::{self, ContextualEnv, EnvOptions};
 use crate::eval::zero_shot::{MemoryMode, labelled_goals, labelled_goals_with, rollout};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
@@ -105,14 +105,10 @@ pub fn evaluate_on<B: AutodiffBackend, A: Agent<B>>(
     task: &str,
     k: f64,
 ) -> Result<Vec<f64>> {
-    let mut cell = cfg.clone();
-    cell.task = Some(task.to_string());
-    cell.dynamics = k;
-    let options = cell.env_options();
+    let options = cfg.env_options().with_dynamics(k).with_task(task);
     let labeller = envs::make(&cfg.env, &options)?;
     let space = labeller.spec().action_space.clone();
-    let device = agent.device().clone();
-    let (goals, rewards) = labelled_goals_with(
+    let labels = labelled_goals_with(
         ds,
         codec,
         cfg.z_labels,
@@ -132,21 +128,7 @@ pub fn evaluate_on<B: AutodiffBackend, A: Agent<B>>(
             Ok(r as f32)
         },
     )?;
-    let n = rewards.len();
-    let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
-    let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
-    let z = agent.task_z(goals, rewards)?;
-    let mut envs = (0..cfg.eval_rollouts)
-        .map(|_| envs::make(&cfg.env, &options))
-        .collect::<Result<Vec<_>>>()?;
-    let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
-        .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
-        .collect();
-    let mode = match cfg.eval_memory {
-        EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
-        EvalMemory::Carried => MemoryMode::Carried,
-    };
-    rollout(&agent.policy(), codec, &mut envs, &seeds, z, mode, &device)
+    score(agent, cfg, codec, labels, &options, eval_index)
 }
 
 /// What a finished run reports.
@@ -313,16 +295,28 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
     ds: &Dataset,
     eval_index: u64,
 ) -> Result<Vec<f64>> {
+    let labels = labelled_goals(ds, codec, cfg.z_labels, cfg.seed ^ (0xE7A1 + eval_index))?;
+    score(agent, cfg, codec, labels, &cfg.env_options(), eval_index)
+}
+
+/// z from reward-labelled goals (`[n, n_g]` row-major, `[n]`), then `cfg.eval_rollouts`
+/// zero-shot rollouts in environments built with `options`, in the memory mode
+/// `cfg.eval_memory`; the rollouts' returns.
+fn score<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    (goals, rewards): (Vec<f32>, Vec<f32>),
+    options: &EnvOptions,
+    eval_index: u64,
+) -> Result<Vec<f64>> {
     let device = agent.device().clone();
-    let (goals, rewards) =
-        labelled_goals(ds, codec, cfg.z_labels, cfg.seed ^ (0xE7A1 + eval_index))?;
     let n = rewards.len();
     let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
     let z = agent.task_z(goals, rewards)?;
-    let options = cfg.env_options();
     let mut envs = (0..cfg.eval_rollouts)
-        .map(|_| envs::make(&cfg.env, &options))
+        .map(|_| envs::make(&cfg.env, options))
         .collect::<Result<Vec<_>>>()?;
     let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
         .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
@@ -505,6 +499,7 @@ struct TrainTask<'a> {
     cfg: &'a TrainConfig,
     codec: &'a IoCodec,
     ds: &'a Dataset,
+    grid: &'a [(String, f64)],
     dir: &'a Path,
     start: u64,
 }
@@ -512,7 +507,9 @@ struct TrainTask<'a> {
 impl<B: AutodiffBackend> AgentTask<B> for TrainTask<'_> {
     type Output = RunSummary;
     fn run<A: Agent<B>>(self, agent: A) -> Result<RunSummary> {
-        train_agent(agent, self.cfg, self.codec, self.ds, self.dir, self.start)
+        train_agent(
+            agent, self.cfg, self.codec, self.ds, self.grid, self.dir, self.start,
+        )
     }
 }
 
@@ -526,12 +523,14 @@ fn dispatch<B: AutodiffBackend>(
     let mut env = envs::make(&cfg.env, &cfg.env_options())?;
     let codec = IoCodec::new(env.spec())?;
     let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
+    let grid = eval_grid(cfg, &env.spec().tasks);
     B::seed(device, cfg.seed.wrapping_add(start));
     let agent_seed = cfg.seed.wrapping_add(start.wrapping_mul(0x9E37_79B9));
     let task = TrainTask {
         cfg,
         codec: &codec,
         ds: &ds,
+        grid: &grid,
         dir,
         start,
     };
@@ -591,6 +590,7 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     cfg: &TrainConfig,
     codec: &IoCodec,
     ds: &Dataset,
+    grid: &[(String, f64)],
     dir: &Path,
     start: u64,
 ) -> Result<RunSummary> {
@@ -598,7 +598,6 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     let metrics_path = dir.join("metrics.jsonl");
     let evals_path = dir.join("evals.jsonl");
     let grid_path = dir.join("evals_grid.jsonl");
-    let grid = eval_grid(cfg, &envs::make(&cfg.env, &cfg.env_options())?.spec().tasks);
     let mut evals: Vec<EvalRecord> = Vec::new();
     if start > 0 {
         agent.load(&dir.join(CHECKPOINT))?;
@@ -671,7 +670,7 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
             )?;
             bar.set_message(format!("iqm {:.3}", rec.iqm));
             evals.push(rec);
-            for (task, k) in &grid {
+            for (task, k) in grid {
                 let returns = evaluate_on(&agent, cfg, codec, ds, step / cfg.eval_every, task, *k)?;
                 let cell = GridEvalRecord {
                     step,

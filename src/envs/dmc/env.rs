@@ -125,9 +125,8 @@ impl DmcEnv {
             state_dim: physics.state_dim(),
             tasks: task_ids.iter().map(|&i| domain_tasks[i].clone()).collect(),
         };
-        // The scratch copy shares the scaled model (mj_setConst included).
-        let (_, mut scratch) = load(domain.name(), options)?;
-        scratch.scale_dynamics(k, options.dmc.scale_inertia);
+        // The scratch copy: the scaled model (mj_setConst included) and its data.
+        let scratch = physics.clone();
         let mut env = DmcEnv {
             spec,
             domain,

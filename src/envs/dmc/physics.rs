@@ -8,6 +8,12 @@ use mujoco_rs::mujoco_c::{_mjtObjBase as mjtObj, mjtDisableBit};
 use mujoco_rs::prelude::{MjData, MjModel};
 use std::path::Path;
 
+/// `lo + (a + 1)·(hi − lo)/2`: an action component in `[-1, 1]` on the control range
+/// `[lo, hi]` (§2.1).
+fn to_ctrl(range: &[f64; 2], a: f64) -> f64 {
+    range[0] + (a + 1.0) * (range[1] - range[0]) / 2.0
+}
+
 /// Which element kinds [`Physics::id`] looks up.
 #[derive(Debug, Clone, Copy)]
 pub enum Obj {
@@ -21,7 +27,8 @@ pub enum Obj {
     Sensor,
 }
 
-/// A compiled model with its simulation state.
+/// A compiled model with its simulation state. Cloning copies the model and the data.
+#[derive(Clone)]
 pub struct Physics {
     data: MjData<Box<MjModel>>,
     n_substeps: usize,
@@ -205,26 +212,18 @@ impl Physics {
         self.ctrlrange
             .iter()
             .zip(action)
-            .map(|(r, a)| r[0] + (a + 1.0) * (r[1] - r[0]) / 2.0)
+            .map(|(r, &a)| to_ctrl(r, a))
             .collect()
     }
 
-    /// One control step from an action in `[-1, 1]^nu`: [`map_action`](Self::map_action)
-    /// written straight into `ctrl`, then as [`step`](Self::step). The caller checks the width.
+    /// One control step (§2.3) from an action in `[-1, 1]^nu`: [`map_action`](Self::map_action)
+    /// written straight into `ctrl` (no allocation), `mj_step` × substeps, then `mj_step1`. The
+    /// caller checks the width.
     pub fn step_action(&mut self, action: &[f32]) {
         let ctrl = self.data.ctrl_mut();
         for ((c, &a), r) in ctrl.iter_mut().zip(action).zip(&self.ctrlrange) {
-            *c = r[0] + (a as f64 + 1.0) * (r[1] - r[0]) / 2.0;
+            *c = to_ctrl(r, a as f64);
         }
-        for _ in 0..self.n_substeps {
-            self.data.step();
-        }
-        self.data.step1();
-    }
-
-    /// One control step (§2.3): `ctrl ← ctrl`, `mj_step` × substeps, then `mj_step1`.
-    pub fn step(&mut self, ctrl: &[f64]) {
-        self.data.ctrl_mut().copy_from_slice(ctrl);
         for _ in 0..self.n_substeps {
             self.data.step();
         }
