@@ -1,11 +1,21 @@
-//! `fpmem experiment popgym`: the paper's POPGym experiment (Table 4) as one resumable
-//! command — every method × environment × seed trained and evaluated zero-shot, then the
-//! report (markdown table + learning curves).
+//! `fpmem experiment popgym|dynamics|environment`: the paper's experiments as one resumable
+//! command each — every method × environment × seed trained and evaluated zero-shot, then the
+//! report (markdown tables + PNG plots).
+//!
+//! - `popgym`: Table 4 (MMER on the five POPGym Hard environments).
+//! - `dynamics`: Table 5 / Figure 4 — datasets at K = 0.5 and 1.5, evaluation at 0.5 … 2.0
+//!   ([`crate::train::exorl::DynamicsExperiment`]).
+//! - `environment`: Table 6 / Figure 5 — pre-train on walker- + quadruped-occluded, evaluate
+//!   on cheetah-occluded ([`crate::train::exorl::EnvironmentExperiment`]).
 
 use super::CliResult;
 use super::backend::BackendKind;
+use super::collect::{CollectPolicy, collect_rnd};
+use crate::explore::{self, RandomExplorer, RndConfig};
+use crate::report::exorl::Selection;
 use crate::train::TrainConfig;
-use crate::train::sweep::{self, Method, RunOutcome};
+use crate::train::exorl::{DatasetNeed, DynamicsExperiment, EnvironmentExperiment};
+use crate::train::sweep::{self, GridRun, Method, RunOutcome};
 use burn::backend::Autodiff;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -35,6 +45,173 @@ pub const POPGYM_METHODS: [&str; 6] = [
 pub enum ExperimentCommand {
     /// POPGym: methods × the five Hard environments × seeds (the paper's Table 4).
     Popgym(PopgymArgs),
+    /// ExORL, changed dynamics: train on K = 0.5 and 1.5, test at 1.0 and 2.0 (Table 5).
+    Dynamics(DynamicsArgs),
+    /// ExORL, environment generalisation: train on walker + quadruped, test on cheetah (Table 6).
+    Environment(EnvironmentArgs),
+}
+
+/// The occluded DeepMind-Control domains of the paper.
+pub const EXORL_DOMAINS: [&str; 4] = [
+    "walker-occluded",
+    "cheetah-occluded",
+    "quadruped-occluded",
+    "point_mass_maze-occluded",
+];
+
+/// Arguments shared by the ExORL experiments.
+#[derive(Debug, Args)]
+pub struct ExorlArgs {
+    /// Methods (`agent-memory`), comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = POPGYM_METHODS.map(String::from))]
+    pub methods: Vec<String>,
+    /// Seeds, comma separated (the paper: 5).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    pub seeds: Vec<u64>,
+    /// Tasks, comma separated (`all`: every task of the domain).
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    pub tasks: Vec<String>,
+    /// Configuration preset: `paper` (1M steps, evaluation every 20k, the paper's networks,
+    /// 5,000 episodes per dataset), `reduced`, `small` or `tiny`.
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// TOML overrides applied to the preset (keys of `TrainConfig`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Learning steps (overrides the preset).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Evaluation period in steps (overrides the preset; the maze evaluates 5× less often).
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Rollouts per task and checkpoint (overrides the preset; the paper: 10).
+    #[arg(long)]
+    pub rollouts: Option<usize>,
+    /// Context length L (overrides the preset).
+    #[arg(long)]
+    pub window: Option<usize>,
+    /// Episodes per dataset (per domain and K; default: the preset's `collect_episodes`).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Exploration policy of the collections.
+    #[arg(long, value_enum, default_value_t = CollectPolicy::Rnd)]
+    pub explorer: CollectPolicy,
+    /// `--explorer rnd`: hidden width of its networks (URLB: 1024).
+    #[arg(long)]
+    pub rnd_hidden: Option<usize>,
+    /// `--explorer rnd`: transitions per update (URLB: 1024).
+    #[arg(long)]
+    pub rnd_batch: Option<usize>,
+    /// Dataset root (collections go to `<datasets>/<domain>/k<K>/`; existing ones are reused).
+    /// Default: `<out>/datasets`.
+    #[arg(long)]
+    pub datasets: Option<PathBuf>,
+    /// Checkpoint selection: `per-dynamics` (the best step at each K) or `train-dynamics` (one
+    /// step, the best on the training Ks).
+    #[arg(long, value_enum, default_value_t = SelectionArg::PerDynamics)]
+    pub selection: SelectionArg,
+    /// Runs trained in parallel.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Backend (training and the RND explorer).
+    #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
+    pub backend: BackendKind,
+}
+
+/// `--selection`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SelectionArg {
+    /// The best step at each K.
+    PerDynamics,
+    /// One step, the best on the training Ks.
+    TrainDynamics,
+}
+
+impl From<SelectionArg> for Selection {
+    fn from(s: SelectionArg) -> Self {
+        match s {
+            SelectionArg::PerDynamics => Selection::PerDynamics,
+            SelectionArg::TrainDynamics => Selection::TrainDynamics,
+        }
+    }
+}
+
+/// Arguments of `fpmem experiment dynamics`.
+#[derive(Debug, Args)]
+pub struct DynamicsArgs {
+    /// Domains, comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = EXORL_DOMAINS.map(String::from))]
+    pub domains: Vec<String>,
+    /// Dynamics K of the training datasets.
+    #[arg(long, value_delimiter = ',', default_value = "0.5,1.5")]
+    pub train_dynamics: Vec<f64>,
+    /// Dynamics K evaluated only.
+    #[arg(long, value_delimiter = ',', default_value = "1.0,2.0")]
+    pub test_dynamics: Vec<f64>,
+    /// Output directory.
+    #[arg(long, default_value = "runs/dynamics")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub common: ExorlArgs,
+}
+
+/// Arguments of `fpmem experiment environment`.
+#[derive(Debug, Args)]
+pub struct EnvironmentArgs {
+    /// Domains pre-trained on, comma separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "walker-occluded,quadruped-occluded"
+    )]
+    pub train_domains: Vec<String>,
+    /// The unseen domain evaluated on.
+    #[arg(long, default_value = "cheetah-occluded")]
+    pub test_domain: String,
+    /// Dynamics K of every domain.
+    #[arg(long, default_value_t = 1.0)]
+    pub dynamics: f64,
+    /// Output directory.
+    #[arg(long, default_value = "runs/environment")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub common: ExorlArgs,
+}
+
+impl ExorlArgs {
+    /// The base configuration: the preset (ExORL flavour: carried memory at evaluation; `paper`
+    /// = 1M steps, L `paper_window`, 5,000 episodes per dataset), the TOML file, then flags.
+    fn base(&self, paper_window: usize) -> crate::Result<TrainConfig> {
+        let mut base = TrainConfig::preset(&self.preset)?;
+        if self.preset == "paper" {
+            base.steps = 1_000_000;
+            base.window = paper_window;
+            base.collect_episodes = 5_000;
+        }
+        base.eval_memory = crate::train::EvalMemory::Carried;
+        let mut base = match &self.config {
+            Some(p) => TrainConfig::from_toml_file(p, &base)?,
+            None => base,
+        };
+        if let Some(s) = self.steps {
+            base.steps = s;
+        }
+        if let Some(e) = self.eval_every {
+            base.eval_every = e;
+        }
+        if let Some(r) = self.rollouts {
+            base.eval_rollouts = r;
+        }
+        if let Some(w) = self.window {
+            base.window = w;
+        }
+        base.validate()?;
+        Ok(base)
+    }
+
+    fn methods(&self) -> crate::Result<Vec<Method>> {
+        self.methods.iter().map(|m| Method::parse(m)).collect()
+    }
 }
 
 /// Arguments of `fpmem experiment popgym`.
@@ -101,7 +278,14 @@ fn floor_table(base: &TrainConfig, envs: &[String], seeds: usize) -> crate::Resu
 
 /// Runs an experiment command.
 pub fn run(cmd: ExperimentCommand) -> CliResult {
-    let ExperimentCommand::Popgym(args) = cmd;
+    match cmd {
+        ExperimentCommand::Popgym(args) => run_popgym(args),
+        ExperimentCommand::Dynamics(args) => run_dynamics(args),
+        ExperimentCommand::Environment(args) => run_environment(args),
+    }
+}
+
+fn run_popgym(args: PopgymArgs) -> CliResult {
     let base = TrainConfig::preset(&args.preset)?;
     let mut base = match &args.config {
         Some(p) => TrainConfig::from_toml_file(p, &base)?,
@@ -194,5 +378,251 @@ pub fn run(cmd: ExperimentCommand) -> CliResult {
             files.curves_png.display()
         );
     }
+    Ok(if failed == 0 { 0 } else { 1 })
+}
+
+/// Collects every missing dataset of an experiment (progress bar per collection).
+fn prepare_exorl_datasets(
+    needs: &[DatasetNeed],
+    common: &ExorlArgs,
+    base: &TrainConfig,
+) -> CliResult {
+    let episodes = common.episodes.unwrap_or(base.collect_episodes);
+    if episodes == 0 {
+        return Err("--episodes must be at least 1".into());
+    }
+    for need in needs {
+        if need.is_complete() {
+            eprintln!(
+                "dataset {} K = {}: {} (reused)",
+                need.env,
+                need.k,
+                need.dir.display()
+            );
+            continue;
+        }
+        let t = Instant::now();
+        eprintln!(
+            "collecting {episodes} {} episodes of {} at K = {} into {}",
+            common.explorer.name(),
+            need.env,
+            need.k,
+            need.dir.display()
+        );
+        let bar = super::progress::bar(episodes as u64, common.explorer.name());
+        let mut on_progress = |p: &explore::CollectProgress| {
+            bar.set_position(p.episodes_done as u64);
+            if let Some(s) = &p.status {
+                bar.set_message(s.clone());
+            }
+        };
+        let mut collect = |need: &DatasetNeed,
+                           env: &mut dyn crate::envs::ContextualEnv,
+                           dir: &std::path::Path|
+         -> crate::Result<()> {
+            match common.explorer {
+                CollectPolicy::Random => {
+                    let mut ex = RandomExplorer::new(env.spec().action_space.clone(), need.seed);
+                    explore::collect(env, &mut ex, episodes, need.seed, dir, &mut on_progress)?;
+                }
+                CollectPolicy::Rnd => {
+                    let spec = env.spec().clone();
+                    let mut cfg = RndConfig::new(spec.obs_dim(), spec.action_space.width());
+                    if let Some(h) = common.rnd_hidden {
+                        cfg = cfg.with_hidden(h).with_rnd_hidden(h);
+                    }
+                    if let Some(b) = common.rnd_batch {
+                        cfg = cfg.with_batch_size(b);
+                    }
+                    let r: Result<(), Box<dyn std::error::Error>> =
+                        crate::with_backend!(common.backend, |Bk, device| {
+                            collect_rnd::<Autodiff<Bk>>(
+                                env,
+                                &cfg,
+                                episodes,
+                                need.seed,
+                                dir,
+                                &device,
+                                &mut on_progress,
+                            )
+                            .map(|_| ())
+                            .map_err(Box::<dyn std::error::Error>::from)
+                        });
+                    r.map_err(|e| crate::Error::InvalidConfig(e.to_string()))?;
+                }
+            }
+            Ok(())
+        };
+        need.ensure(&base.dmc, &mut collect)?;
+        bar.finish_and_clear();
+        eprintln!("  done in {:.0} s", t.elapsed().as_secs_f64());
+    }
+    Ok(0)
+}
+
+/// Trains every run of a grid, printing each outcome; returns the number of failures.
+fn train_grid(
+    runs: &[GridRun],
+    jobs: usize,
+    backend: BackendKind,
+) -> Result<usize, Box<dyn std::error::Error>> {
+    let t = Instant::now();
+    let bar = super::progress::bar(runs.len() as u64, "runs");
+    let on_done = |i: usize, o: &RunOutcome| {
+        let r = &runs[i];
+        let what = match o {
+            RunOutcome::Skipped => "already finished".to_string(),
+            RunOutcome::Finished(best) => format!("best own-task IQM {best:.1}"),
+            RunOutcome::Failed(e) => format!("FAILED: {e}"),
+        };
+        let line = format!(
+            "[{:>6.0} s] {}: {what}",
+            t.elapsed().as_secs_f64(),
+            r.dir.display()
+        );
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+            bar.inc(1);
+        }
+    };
+    let outcomes = crate::with_backend!(backend, |Bk, device| {
+        Ok::<_, Box<dyn std::error::Error>>(sweep::run_grid::<Autodiff<Bk>>(
+            runs, jobs, &device, &on_done,
+        ))
+    })?;
+    bar.finish_and_clear();
+    let failed = outcomes
+        .iter()
+        .filter(|o| matches!(o, RunOutcome::Failed(_)))
+        .count();
+    eprintln!(
+        "{} runs done in {:.0} s, {failed} failed",
+        outcomes.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(failed)
+}
+
+/// Writes the ExORL report of the grid's runs that have an evaluation grid.
+fn exorl_report(
+    runs: &[GridRun],
+    out: &std::path::Path,
+    stem: &str,
+    title: &str,
+    train: &[f64],
+    selection: Selection,
+) -> CliResult {
+    let dirs: Vec<PathBuf> = runs
+        .iter()
+        .filter(|r| r.dir.join(crate::report::runs::GRID_FILE).is_file())
+        .map(|r| r.dir.clone())
+        .collect();
+    if dirs.is_empty() {
+        eprintln!("no run has evaluations yet: no report");
+        return Ok(0);
+    }
+    let loaded = crate::report::load_runs(&dirs)?;
+    let files = crate::report::write_exorl_report(
+        &loaded,
+        &out.join("report"),
+        stem,
+        title,
+        train,
+        selection,
+    )?;
+    println!("{}", files.report.to_markdown()?);
+    eprintln!(
+        "report: {}, {}, {}{}",
+        files.table_md.display(),
+        files.table_csv.display(),
+        files.curves_png.display(),
+        files
+            .dynamics_png
+            .as_ref()
+            .map_or(String::new(), |p| format!(", {}", p.display()))
+    );
+    Ok(0)
+}
+
+fn run_dynamics(args: DynamicsArgs) -> CliResult {
+    let c = &args.common;
+    let exp = DynamicsExperiment {
+        domains: args.domains.clone(),
+        methods: c.methods()?,
+        seeds: c.seeds.clone(),
+        train_dynamics: args.train_dynamics.clone(),
+        test_dynamics: args.test_dynamics.clone(),
+        tasks: c.tasks.clone(),
+        base: c.base(32)?,
+    };
+    exp.validate()?;
+    let root = c
+        .datasets
+        .clone()
+        .unwrap_or_else(|| args.out.join("datasets"));
+    let runs = exp.runs(&root, &args.out)?;
+    eprintln!(
+        "dynamics experiment: {} runs ({} domains, {} methods, {} seeds; TD3-GRU one run per \
+         task), {} steps each, evaluated at K = {:?} → {}",
+        runs.len(),
+        exp.domains.len(),
+        exp.methods.len(),
+        exp.seeds.len(),
+        exp.base.steps,
+        exp.eval_dynamics(),
+        args.out.display()
+    );
+    prepare_exorl_datasets(&exp.datasets(&root)?, c, &exp.base)?;
+    let failed = train_grid(&runs, c.jobs, c.backend)?;
+    exorl_report(
+        &runs,
+        &args.out,
+        "dynamics",
+        "Zero-shot RL under changed dynamics",
+        &exp.train_dynamics,
+        c.selection.into(),
+    )?;
+    Ok(if failed == 0 { 0 } else { 1 })
+}
+
+fn run_environment(args: EnvironmentArgs) -> CliResult {
+    let c = &args.common;
+    let exp = EnvironmentExperiment {
+        train_domains: args.train_domains.clone(),
+        test_domain: args.test_domain.clone(),
+        dynamics: args.dynamics,
+        methods: c.methods()?,
+        seeds: c.seeds.clone(),
+        tasks: c.tasks.clone(),
+        base: c.base(64)?,
+    };
+    exp.validate()?;
+    let root = c
+        .datasets
+        .clone()
+        .unwrap_or_else(|| args.out.join("datasets"));
+    let runs = exp.runs(&root, &args.out)?;
+    eprintln!(
+        "environment experiment: {} runs, train on {} → test on {} (inputs padded to {:?}), {} \
+         steps each → {}",
+        runs.len(),
+        exp.train_domains.join(" + "),
+        exp.test_domain,
+        exp.pad_widths()?,
+        exp.base.steps,
+        args.out.display()
+    );
+    prepare_exorl_datasets(&exp.datasets(&root)?, c, &exp.base)?;
+    let failed = train_grid(&runs, c.jobs, c.backend)?;
+    exorl_report(
+        &runs,
+        &args.out,
+        "environment",
+        "Zero-shot environment generalisation",
+        &[],
+        c.selection.into(),
+    )?;
     Ok(if failed == 0 { 0 } else { 1 })
 }

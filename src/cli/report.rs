@@ -1,5 +1,6 @@
 //! `fpmem report`: the MMER table (the paper's Table 4) and learning curves from training run
-//! directories.
+//! directories; for runs with an evaluation grid (the ExORL experiments) also the tables of the
+//! paper's Tables 5/6 and their plots ([`crate::report::exorl`]).
 
 use super::CliResult;
 use crate::report::{load_runs, write_report};
@@ -22,6 +23,13 @@ pub struct ReportArgs {
     /// Count every checkpoint, whatever its step (overrides `--max-step`).
     #[arg(long)]
     pub all_steps: bool,
+    /// ExORL runs: the training dynamics K (labels the evaluation Ks train / interpolation /
+    /// extrapolation; empty for the environment experiment).
+    #[arg(long, value_delimiter = ',', default_value = "0.5,1.5")]
+    pub train_dynamics: Vec<f64>,
+    /// ExORL runs: checkpoint selection.
+    #[arg(long, value_enum, default_value_t = super::experiment::SelectionArg::PerDynamics)]
+    pub selection: super::experiment::SelectionArg,
 }
 
 /// Runs `fpmem report`: writes the files, prints the markdown table on stdout and notes on
@@ -59,5 +67,31 @@ pub fn run(args: ReportArgs) -> CliResult {
         files.curves.height
     );
     print!("{}", files.table.to_markdown());
+    let grid_runs: Vec<_> = runs
+        .iter()
+        .filter(|r| !r.grid.is_empty())
+        .cloned()
+        .collect();
+    if !grid_runs.is_empty() {
+        let ex = crate::report::write_exorl_report(
+            &grid_runs,
+            &args.out,
+            "exorl",
+            "ExORL zero-shot results",
+            &args.train_dynamics,
+            args.selection.into(),
+        )?;
+        eprintln!(
+            "ExORL ({} runs with an evaluation grid): wrote {}, {}, {}{}",
+            grid_runs.len(),
+            ex.table_md.display(),
+            ex.table_csv.display(),
+            ex.curves_png.display(),
+            ex.dynamics_png
+                .as_ref()
+                .map_or(String::new(), |p| format!(", {}", p.display()))
+        );
+        print!("\n{}", ex.report.to_markdown()?);
+    }
     Ok(0)
 }

@@ -219,6 +219,49 @@ impl Dataset {
         Ok(())
     }
 
+    /// Zero-pads every episode's observations and actions on the right to `obs` and `action`
+    /// columns, and its states to `state` columns (`None`: states unchanged) — the shared input
+    /// of the environment-generalisation experiment ([`crate::envs::padded`]). Errors
+    /// ([`Error::BadDataset`]) when a width is smaller than the dataset's.
+    pub fn pad_to(&mut self, obs: usize, action: usize, state: Option<usize>) -> Result<()> {
+        let state = state.unwrap_or(self.state_dim);
+        if obs < self.obs_dim || action < self.action_dim || state < self.state_dim {
+            let here = self
+                .root
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("<in-memory dataset>"));
+            return Err(bad_dataset(
+                &here,
+                format!(
+                    "cannot pad widths (observation {}, action {}, state {}) down to ({obs},                      {action}, {state})",
+                    self.obs_dim, self.action_dim, self.state_dim
+                ),
+            ));
+        }
+        for ep in &mut self.episodes {
+            ep.pad_columns(obs, action, state);
+        }
+        self.obs_dim = obs;
+        self.action_dim = action;
+        self.state_dim = state;
+        Ok(())
+    }
+
+    /// The union of several datasets (episodes in the given order). Errors as
+    /// [`Dataset::from_episodes`] when their widths differ (pad them first with
+    /// [`Dataset::pad_to`]) or there are none.
+    pub fn concat(parts: Vec<Dataset>) -> Result<Dataset> {
+        let mut files = Vec::new();
+        let mut episodes = Vec::new();
+        for d in parts {
+            files.extend(d.files);
+            episodes.extend(d.episodes);
+        }
+        let mut ds = Self::from_episodes(episodes)?;
+        ds.files = files;
+        Ok(ds)
+    }
+
     /// Makes the dataset fit `env`: where the environment observes a column subset of the
     /// stored observation ([`ContextualEnv::observation_columns`], e.g. `walker-occluded` on a
     /// full-state ExORL walker dataset) the columns are selected; then

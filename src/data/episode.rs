@@ -155,6 +155,34 @@ impl Episode {
         self.parts.obs_dim = cols.len();
     }
 
+    /// Zero-pads observation, action and state rows on the right to the given widths (each at
+    /// least the current one; checked by the caller).
+    pub(crate) fn pad_columns(&mut self, obs: usize, action: usize, state: usize) {
+        /// `from ≥ 1`.
+        fn widen<T: Copy + Default>(v: &[T], from: usize, to: usize) -> Vec<T> {
+            if from == to {
+                return v.to_vec();
+            }
+            let mut out = Vec::with_capacity(v.len() / from * to);
+            for row in v.chunks_exact(from) {
+                out.extend_from_slice(row);
+                out.resize(out.len() + (to - from), T::default());
+            }
+            out
+        }
+        let p = &mut self.parts;
+        p.observations = widen(&p.observations, p.obs_dim, obs);
+        p.actions = widen(&p.actions, p.action_dim, action);
+        if p.state_dim == 0 {
+            p.states = vec![0.0; self.rows * state];
+        } else {
+            p.states = widen(&p.states, p.state_dim, state);
+        }
+        p.obs_dim = obs;
+        p.action_dim = action;
+        p.state_dim = state;
+    }
+
     /// Replaces the rewards (`rows()` values; `rewards[0]` is the dummy row).
     pub(crate) fn set_rewards(&mut self, rewards: Vec<f32>) {
         debug_assert_eq!(rewards.len(), self.rows);

@@ -13,6 +13,7 @@
 pub mod check;
 pub mod dmc;
 pub mod numpy_rng;
+pub mod padded;
 pub mod popgym;
 pub mod replay;
 mod spaces;
@@ -79,6 +80,10 @@ pub struct EnvOptions {
     /// the other tasks keep their order). `None`: the environment's default first task.
     #[serde(default)]
     pub task: Option<String>,
+    /// Zero-pad observations and actions to `[obs, action]` widths ([`padded::PaddedEnv`]; the
+    /// environment-generalisation experiment's shared input). `None`: the environment's own.
+    #[serde(default)]
+    pub pad_to: Option<[usize; 2]>,
 }
 
 impl EnvOptions {
@@ -280,6 +285,14 @@ pub fn names() -> Vec<&'static str> {
 ///
 /// Errors: an unknown name (the message lists the known ones), invalid options.
 pub fn make(name: &str, options: &EnvOptions) -> Result<Box<dyn ContextualEnv>> {
+    let env = make_unpadded(name, options)?;
+    match options.pad_to {
+        Some([obs, action]) => Ok(Box::new(padded::PaddedEnv::new(env, obs, action)?)),
+        None => Ok(env),
+    }
+}
+
+fn make_unpadded(name: &str, options: &EnvOptions) -> Result<Box<dyn ContextualEnv>> {
     options.validate()?;
     if let Some(env) = popgym::make(name, options)? {
         // The POPGym environments have one task each.

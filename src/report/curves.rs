@@ -257,11 +257,6 @@ pub fn plot_curves_with(runs: &[Run], out_png: &Path, opts: &CurveOptions) -> Re
     if runs.is_empty() {
         return Err(Error::BadInput("no runs to plot".into()));
     }
-    if opts.panel_width < 50 || opts.panel_height < 50 {
-        return Err(Error::InvalidConfig(
-            "curve panels must be at least 50 × 50 pixels".into(),
-        ));
-    }
     let data = curves(runs, opts.max_step)?;
     // Colours by column so that a method has the same colour in every panel.
     let mut methods: Vec<(usize, String, String)> = runs
@@ -276,19 +271,77 @@ pub fn plot_curves_with(runs: &[Run], out_png: &Path, opts: &CurveOptions) -> Re
         .collect();
     methods.sort();
     methods.dedup();
-    let colour_of = |display: &str| {
-        let i = methods
-            .iter()
-            .position(|m| m.2 == display)
-            .unwrap_or_default();
+    let order: Vec<String> = methods.into_iter().map(|m| m.2).collect();
+    let panels: Vec<Panel> = data
+        .into_iter()
+        .map(|(env, curves)| Panel {
+            caption: env,
+            series: curves
+                .into_iter()
+                .map(|c| Series {
+                    label: c.method,
+                    points: c.points.iter().map(|p| (p.0 as f64, p.1, p.2)).collect(),
+                })
+                .collect(),
+        })
+        .collect();
+    let axes = Axes {
+        title: "Zero-shot learning curves: checkpoint IQM, mean ± std over seeds",
+        x_desc: "learning step",
+        y_desc: "checkpoint IQM",
+        x_fmt: &step_label,
+        x_from_zero: true,
+    };
+    render(&panels, &order, &axes, opts, out_png)
+}
+
+/// One line of a panel: its legend label (which also picks its colour) and `(x, mean, std)`
+/// points in x order.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// One panel: a caption and its lines.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Panel {
+    pub caption: String,
+    pub series: Vec<Series>,
+}
+
+/// Title and axis texts of a figure.
+pub(crate) struct Axes<'a> {
+    pub title: &'a str,
+    pub x_desc: &'a str,
+    pub y_desc: &'a str,
+    pub x_fmt: &'a dyn Fn(f64) -> String,
+    /// The x axis starts at 0 (learning steps) rather than at the smallest x.
+    pub x_from_zero: bool,
+}
+
+/// Draws `panels` (colours by the position of a series label in `order`) into `out_png`.
+pub(crate) fn render(
+    panels: &[Panel],
+    order: &[String],
+    axes: &Axes<'_>,
+    opts: &CurveOptions,
+    out_png: &Path,
+) -> Result<CurvesInfo> {
+    if opts.panel_width < 50 || opts.panel_height < 50 {
+        return Err(Error::InvalidConfig(
+            "curve panels must be at least 50 × 50 pixels".into(),
+        ));
+    }
+    let colour_of = |label: &str| {
+        let i = order.iter().position(|m| m == label).unwrap_or_default();
         PALETTE[i % PALETTE.len()]
     };
-
     let font = match opts.text {
         TextMode::Auto => system_font(),
         TextMode::Off => None,
     };
-    let (width, height) = opts.image_size(data.len());
+    let (width, height) = opts.image_size(panels.len());
     let mut buf = vec![0u8; width as usize * height as usize * 3];
     let draw_err = |e: String| {
         Error::io(
@@ -305,17 +358,17 @@ pub fn plot_curves_with(runs: &[Run], out_png: &Path, opts: &CurveOptions) -> Re
                 TextStyle::from((FAMILY, 22).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
             title
                 .draw_text(
-                    "Zero-shot learning curves: checkpoint IQM, mean ± std over seeds",
+                    axes.title,
                     &style,
                     (width as i32 / 2, opts.title_height as i32 / 2),
                 )
                 .map_err(|e| draw_err(e.to_string()))?;
         }
-        let cols = (data.len().max(1) as u32).min(opts.max_columns.max(1));
-        let rows = (data.len().max(1) as u32).div_ceil(cols);
-        let panels = body.split_evenly((rows as usize, cols as usize));
-        for ((env, curves), area) in data.iter().zip(panels.iter()) {
-            draw_panel(area, env, curves, font.is_some(), &colour_of).map_err(draw_err)?;
+        let cols = (panels.len().max(1) as u32).min(opts.max_columns.max(1));
+        let rows = (panels.len().max(1) as u32).div_ceil(cols);
+        let areas = body.split_evenly((rows as usize, cols as usize));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            draw_panel(area, panel, axes, font.is_some(), &colour_of).map_err(draw_err)?;
         }
         root.present().map_err(|e| draw_err(e.to_string()))?;
     }
@@ -336,7 +389,7 @@ pub fn plot_curves_with(runs: &[Run], out_png: &Path, opts: &CurveOptions) -> Re
     Ok(CurvesInfo {
         width,
         height,
-        panels: data.len(),
+        panels: panels.len(),
         font: font.map(Path::to_path_buf),
     })
 }
@@ -355,7 +408,7 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-fn step_label(x: f64) -> String {
+pub(crate) fn step_label(x: f64) -> String {
     if x.abs() >= 1e6 {
         format!("{}M", x / 1e6)
     } else if x.abs() >= 1e3 {
@@ -367,14 +420,31 @@ fn step_label(x: f64) -> String {
 
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, Shift>,
-    env: &str,
-    curves: &[Curve],
+    panel: &Panel,
+    axes: &Axes<'_>,
     text: bool,
     colour_of: &dyn Fn(&str) -> RGBColor,
 ) -> std::result::Result<(), String> {
     let e = |e: DrawingAreaErrorKind<_>| e.to_string();
-    let pts = curves.iter().flat_map(|c| c.points.iter());
-    let x_max = pts.clone().map(|p| p.0).max().unwrap_or(1).max(1) as f64;
+    let pts = panel.series.iter().flat_map(|c| c.points.iter());
+    let x_hi = pts.clone().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let x_lo = if axes.x_from_zero {
+        0.0
+    } else {
+        pts.clone().map(|p| p.0).fold(f64::INFINITY, f64::min)
+    };
+    let (x_lo, x_hi) = if !(x_lo.is_finite() && x_hi.is_finite()) {
+        (0.0, 1.0)
+    } else if x_hi > x_lo {
+        let pad = if axes.x_from_zero {
+            0.0
+        } else {
+            0.05 * (x_hi - x_lo)
+        };
+        (x_lo - pad, x_hi + pad)
+    } else {
+        (x_lo - 0.5, x_hi + 0.5)
+    };
     let (mut y_lo, mut y_hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
         (lo.min(p.1 - p.2), hi.max(p.1 + p.2))
     });
@@ -392,21 +462,21 @@ fn draw_panel(
     builder.margin(12);
     if text {
         builder
-            .caption(env, (FAMILY, 18).into_font())
+            .caption(&panel.caption, (FAMILY, 18).into_font())
             .x_label_area_size(40)
             .y_label_area_size(60);
     } else {
         builder.x_label_area_size(12).y_label_area_size(12);
     }
     let mut chart = builder
-        .build_cartesian_2d(0.0..x_max, y_lo..y_hi)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
         .map_err(e)?;
     if text {
         chart
             .configure_mesh()
-            .x_desc("learning step")
-            .y_desc("checkpoint IQM")
-            .x_label_formatter(&|x| step_label(*x))
+            .x_desc(axes.x_desc)
+            .y_desc(axes.y_desc)
+            .x_label_formatter(&|x| (axes.x_fmt)(*x))
             .label_style((FAMILY, 13).into_font())
             .axis_desc_style((FAMILY, 15).into_font())
             .light_line_style(RGBColor(238, 238, 238))
@@ -417,32 +487,31 @@ fn draw_panel(
         // No font: a frame and a light grid instead of the labelled mesh.
         let grid = RGBColor(225, 225, 225);
         for i in 1..5 {
-            let x = x_max * i as f64 / 5.0;
+            let x = x_lo + (x_hi - x_lo) * i as f64 / 5.0;
             let y = y_lo + (y_hi - y_lo) * i as f64 / 5.0;
             chart
                 .draw_series([
                     PathElement::new(vec![(x, y_lo), (x, y_hi)], grid),
-                    PathElement::new(vec![(0.0, y), (x_max, y)], grid),
+                    PathElement::new(vec![(x_lo, y), (x_hi, y)], grid),
                 ])
                 .map_err(e)?;
         }
         let frame = vec![
-            (0.0, y_lo),
-            (x_max, y_lo),
-            (x_max, y_hi),
-            (0.0, y_hi),
-            (0.0, y_lo),
+            (x_lo, y_lo),
+            (x_hi, y_lo),
+            (x_hi, y_hi),
+            (x_lo, y_hi),
+            (x_lo, y_lo),
         ];
         chart
             .draw_series(std::iter::once(PathElement::new(frame, BLACK)))
             .map_err(e)?;
     }
-    for c in curves {
-        let colour = colour_of(&c.method);
+    for c in &panel.series {
+        let colour = colour_of(&c.label);
         if c.points.len() > 1 {
-            let mut band: Vec<(f64, f64)> =
-                c.points.iter().map(|p| (p.0 as f64, p.1 + p.2)).collect();
-            band.extend(c.points.iter().rev().map(|p| (p.0 as f64, p.1 - p.2)));
+            let mut band: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, p.1 + p.2)).collect();
+            band.extend(c.points.iter().rev().map(|p| (p.0, p.1 - p.2)));
             chart
                 .draw_series(std::iter::once(Polygon::new(
                     band,
@@ -450,12 +519,12 @@ fn draw_panel(
                 )))
                 .map_err(e)?;
         }
-        let line: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0 as f64, p.1)).collect();
+        let line: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, p.1)).collect();
         let series = chart
             .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
             .map_err(e)?;
         if text {
-            series.label(c.method.clone()).legend(move |(x, y)| {
+            series.label(c.label.clone()).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
         }
@@ -464,7 +533,7 @@ fn draw_panel(
             .draw_series(line.iter().map(|&p| Circle::new(p, 2, colour.filled())))
             .map_err(e)?;
     }
-    if text && !curves.is_empty() {
+    if text && !panel.series.is_empty() {
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)

@@ -15,6 +15,8 @@
 //! ```
 
 pub mod curves;
+pub mod exorl;
+pub mod exorl_plots;
 pub mod runs;
 pub mod table;
 
@@ -38,6 +40,60 @@ pub fn write_atomic_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         Error::io(path, e)
+    })
+}
+
+/// What [`write_exorl_report`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExorlFiles {
+    /// The markdown tables.
+    pub table_md: PathBuf,
+    /// The long-format CSV.
+    pub table_csv: PathBuf,
+    /// Score against K (only with two or more evaluation Ks).
+    pub dynamics_png: Option<PathBuf>,
+    /// All-task learning curves.
+    pub curves_png: PathBuf,
+    /// The report.
+    pub report: exorl::ExorlReport,
+}
+
+/// Builds the ExORL report of `runs` (see [`exorl`]) and writes `out/<stem>.md`,
+/// `out/<stem>.csv`, `out/<stem>_curves.png` and, with several evaluation Ks,
+/// `out/<stem>_dynamics.png`, creating `out`.
+///
+/// # Errors
+/// See [`exorl::exorl_report`]; [`Error::Io`] when `out` cannot be written.
+pub fn write_exorl_report(
+    runs: &[Run],
+    out: &Path,
+    stem: &str,
+    title: &str,
+    train_dynamics: &[f64],
+    selection: exorl::Selection,
+) -> Result<ExorlFiles> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let report = exorl::exorl_report(runs, title, train_dynamics, selection)?;
+    let table_md = out.join(format!("{stem}.md"));
+    let table_csv = out.join(format!("{stem}.csv"));
+    write_atomic(&table_md, &report.to_markdown()?)?;
+    write_atomic(&table_csv, &report.to_csv())?;
+    let opts = CurveOptions::default();
+    let curves_png = out.join(format!("{stem}_curves.png"));
+    exorl_plots::plot_all_task_curves(&report, &curves_png, &opts)?;
+    let dynamics_png = if report.dynamics.len() > 1 {
+        let p = out.join(format!("{stem}_dynamics.png"));
+        exorl_plots::plot_dynamics(&report, &p, &opts)?;
+        Some(p)
+    } else {
+        None
+    };
+    Ok(ExorlFiles {
+        table_md,
+        table_csv,
+        dynamics_png,
+        curves_png,
+        report,
     })
 }
 

@@ -6,7 +6,7 @@
 //! A line that does not parse is an error naming the file and the line.
 
 use crate::memory::MemoryKind;
-use crate::train::{AgentKind, EvalRecord, TrainConfig};
+use crate::train::{AgentKind, EvalRecord, GridEvalRecord, TrainConfig};
 use crate::{Error, Result};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -22,6 +22,9 @@ pub struct Run {
     pub evals: Vec<EvalRecord>,
     /// Whether `evals.jsonl` existed.
     pub has_evals_file: bool,
+    /// The evaluation grid's cells (`evals_grid.jsonl`, tasks × K per checkpoint); empty when
+    /// the run has no grid.
+    pub grid: Vec<GridEvalRecord>,
 }
 
 impl Run {
@@ -52,11 +55,22 @@ impl Run {
         } else {
             Vec::new()
         };
+        let grid_path = dir.join(GRID_FILE);
+        let grid = if grid_path.is_file() {
+            read_jsonl(
+                &grid_path,
+                "an evaluation-grid record",
+                |r: &GridEvalRecord| r.iqm.is_finite(),
+            )?
+        } else {
+            Vec::new()
+        };
         Ok(Run {
             dir: dir.to_path_buf(),
             config,
             evals,
             has_evals_file,
+            grid,
         })
     }
 
@@ -86,6 +100,8 @@ impl Run {
 pub const CONFIG_FILE: &str = "config.toml";
 /// The evaluations file of a run directory.
 pub const EVALS_FILE: &str = "evals.jsonl";
+/// The evaluation grid of a run directory.
+pub const GRID_FILE: &str = "evals_grid.jsonl";
 
 fn env_label(env: &str, dynamics: f64) -> String {
     if dynamics == 1.0 {
@@ -100,20 +116,31 @@ fn env_label(env: &str, dynamics: f64) -> String {
 /// # Errors
 /// [`Error::BadRun`] naming the file and the 1-based line number of the first bad line.
 pub fn read_evals(path: &Path) -> Result<Vec<EvalRecord>> {
+    read_jsonl(path, "an evaluation record", |r: &EvalRecord| {
+        r.iqm.is_finite()
+    })
+}
+
+/// Reads a JSONL file of records `T`, each of which must pass `finite` (its IQM is finite).
+fn read_jsonl<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    what: &str,
+    finite: impl Fn(&T) -> bool,
+) -> Result<Vec<T>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
         }
-        let rec: EvalRecord = serde_json::from_str(line).map_err(|e| Error::BadRun {
+        let rec: T = serde_json::from_str(line).map_err(|e| Error::BadRun {
             path: path.to_path_buf(),
-            reason: format!("line {}: not an evaluation record: {e}", i + 1),
+            reason: format!("line {}: not {what}: {e}", i + 1),
         })?;
-        if !rec.iqm.is_finite() {
+        if !finite(&rec) {
             return Err(Error::BadRun {
                 path: path.to_path_buf(),
-                reason: format!("line {}: non-finite iqm {}", i + 1, rec.iqm),
+                reason: format!("line {}: non-finite iqm", i + 1),
             });
         }
         out.push(rec);

@@ -87,6 +87,25 @@ pub struct TrainConfig {
     /// Evaluation-time memory (§9): `recondition` (POPGym: re-encode the last L steps at every
     /// step) or `carried` (ExORL: carry the state through the episode).
     pub eval_memory: EvalMemory,
+    /// Zero-pad observations and actions to `[obs, action]` widths (environment and datasets;
+    /// see [`crate::envs::padded`]). Needed by `train_domains`. `None`: no padding.
+    pub pad_to: Option<[usize; 2]>,
+    /// Cross-domain pre-training (the environment-generalisation experiment): train on the union
+    /// of these domains' datasets (each fitted to its domain's observation, then padded to
+    /// `pad_to`); `env` is then only evaluated on, with `dataset` as its reward-labelled states
+    /// for z-inference. Empty: train on `dataset`. Foundation policies only (TD3 needs one
+    /// task's rewards).
+    pub train_domains: Vec<TrainDomain>,
+}
+
+/// One domain of cross-domain pre-training ([`TrainConfig::train_domains`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainDomain {
+    /// The domain's environment name (its observation columns are taken from the dataset).
+    pub env: String,
+    /// The domain's dataset directory.
+    pub dataset: PathBuf,
 }
 
 /// Evaluation-time memory mode (`algorithms.md` §9).
@@ -192,6 +211,8 @@ impl Default for TrainConfig {
             lr_actor: 1e-4,
             tau: 0.01,
             eval_memory: EvalMemory::Recondition,
+            pad_to: None,
+            train_domains: Vec::new(),
         }
     }
 }
@@ -325,14 +346,36 @@ impl TrainConfig {
         if self.dataset.is_none() && self.collect_episodes == 0 {
             return bad("give a dataset or collect_episodes ≥ 1");
         }
+        if !self.train_domains.is_empty() {
+            if self.pad_to.is_none() {
+                return bad(
+                    "train_domains needs pad_to = [obs, action], at least the widest domain's \
+                     observation and action widths (e.g. [69, 12] for walker-, quadruped- and \
+                     cheetah-occluded)",
+                );
+            }
+            if self.agent == AgentKind::Td3 {
+                return bad("train_domains is for foundation policies; TD3 trains on one task");
+            }
+            if self.dataset.is_none() {
+                return bad(
+                    "train_domains needs `dataset`: the evaluation domain's reward-labelled \
+                     states for z-inference",
+                );
+            }
+        }
+        if self.pad_to.is_some_and(|[o, a]| o == 0 || a == 0) {
+            return bad("pad_to widths must be ≥ 1");
+        }
         Ok(())
     }
 
-    /// The environment options of this run: dynamics K and task.
+    /// The environment options of this run: dynamics K, task, DMC options and padding.
     pub fn env_options(&self) -> crate::envs::EnvOptions {
         let mut o = crate::envs::EnvOptions::default().with_dynamics(self.dynamics);
         o.task = self.task.clone();
         o.dmc = self.dmc.clone();
+        o.pad_to = self.pad_to;
         o
     }
 

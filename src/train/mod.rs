@@ -16,9 +16,10 @@
 //! deterministic but not bit-identical to an uninterrupted one.
 
 pub mod config;
+pub mod exorl;
 pub mod sweep;
 
-pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig};
+pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig, TrainDomain};
 
 use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
@@ -251,7 +252,8 @@ fn grad_clamp(cfg: &TrainConfig) -> Option<f32> {
 /// Loads `cfg.dataset`, or collects `cfg.collect_episodes` random episodes into
 /// `dir/datasets`, and fits it to the environment ([`Dataset::fit_to_env`]: the occluded
 /// column subset of a full-observation ExORL dataset). A multi-task environment's dataset is
-/// relabelled for the run's task from the stored states.
+/// relabelled for the run's task from the stored states. With `cfg.pad_to` the result is then
+/// zero-padded (observations and actions; `env` is the unpadded environment).
 pub fn prepare_dataset(
     cfg: &TrainConfig,
     env: &mut dyn ContextualEnv,
@@ -282,7 +284,43 @@ pub fn prepare_dataset(
         let task = env.spec().tasks[0].clone();
         ds.relabel(env, &task)?;
     }
+    if let Some([obs, action]) = cfg.pad_to {
+        ds.pad_to(obs, action, None)?;
+    }
     Ok(ds)
+}
+
+/// The training data of cross-domain pre-training (`cfg.train_domains`): each domain's dataset
+/// fitted to its environment (e.g. the occluded columns), zero-padded to `cfg.pad_to` (states
+/// to the widest domain's, so the union is one dataset — its states are for nothing but
+/// bookkeeping: a cross-domain dataset is never relabelled), concatenated in the given order.
+/// `None` without `train_domains`.
+///
+/// # Errors
+/// Unknown environments, unreadable datasets, widths wider than `pad_to`.
+pub fn cross_domain_dataset(cfg: &TrainConfig) -> Result<Option<Dataset>> {
+    if cfg.train_domains.is_empty() {
+        return Ok(None);
+    }
+    let Some([obs, action]) = cfg.pad_to else {
+        return Err(Error::InvalidConfig("train_domains needs pad_to".into()));
+    };
+    let mut parts = Vec::new();
+    for d in &cfg.train_domains {
+        let options = EnvOptions {
+            dmc: cfg.dmc.clone(),
+            ..EnvOptions::default()
+        };
+        let env = envs::make(&d.env, &options)?;
+        let mut ds = Dataset::load(&d.dataset)?;
+        ds.fit_to_env(env.as_ref())?;
+        parts.push(ds);
+    }
+    let state = parts.iter().map(Dataset::state_dim).max().unwrap_or(0);
+    for ds in &mut parts {
+        ds.pad_to(obs, action, Some(state))?;
+    }
+    Dataset::concat(parts).map(Some)
 }
 
 /// Evaluates an agent: z from `cfg.z_labels` labelled dataset states (foundation policies),
@@ -495,10 +533,16 @@ pub fn with_agent<B: AutodiffBackend, T: AgentTask<B>>(
     }
 }
 
+#[derive(Clone, Copy)]
 struct TrainTask<'a> {
     cfg: &'a TrainConfig,
     codec: &'a IoCodec,
+    /// Reward-labelled states for z-inference.
     ds: &'a Dataset,
+    /// What the sampler draws training windows from (= `ds` unless cross-domain).
+    train_ds: &'a Dataset,
+    /// The run's own task (the environment's first).
+    own_task: &'a str,
     grid: &'a [(String, f64)],
     dir: &'a Path,
     start: u64,
@@ -507,10 +551,23 @@ struct TrainTask<'a> {
 impl<B: AutodiffBackend> AgentTask<B> for TrainTask<'_> {
     type Output = RunSummary;
     fn run<A: Agent<B>>(self, agent: A) -> Result<RunSummary> {
-        train_agent(
-            agent, self.cfg, self.codec, self.ds, self.grid, self.dir, self.start,
-        )
+        train_agent(agent, &self)
     }
+}
+
+/// The run's environment (padded with `cfg.pad_to`) and its prepared dataset
+/// ([`prepare_dataset`], given the unpadded environment).
+fn env_and_dataset(cfg: &TrainConfig, dir: &Path) -> Result<(Box<dyn ContextualEnv>, Dataset)> {
+    let unpadded = EnvOptions {
+        pad_to: None,
+        ..cfg.env_options()
+    };
+    let mut env = envs::make(&cfg.env, &unpadded)?;
+    let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
+    if cfg.pad_to.is_some() {
+        env = envs::make(&cfg.env, &cfg.env_options())?;
+    }
+    Ok((env, ds))
 }
 
 /// Builds the agent `cfg.agent` names and trains it from `start`.
@@ -520,9 +577,9 @@ fn dispatch<B: AutodiffBackend>(
     device: &B::Device,
     start: u64,
 ) -> Result<RunSummary> {
-    let mut env = envs::make(&cfg.env, &cfg.env_options())?;
+    let (env, ds) = env_and_dataset(cfg, dir)?;
     let codec = IoCodec::new(env.spec())?;
-    let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
+    let train_ds = cross_domain_dataset(cfg)?;
     let grid = eval_grid(cfg, &env.spec().tasks);
     B::seed(device, cfg.seed.wrapping_add(start));
     let agent_seed = cfg.seed.wrapping_add(start.wrapping_mul(0x9E37_79B9));
@@ -530,6 +587,8 @@ fn dispatch<B: AutodiffBackend>(
         cfg,
         codec: &codec,
         ds: &ds,
+        train_ds: train_ds.as_ref().unwrap_or(&ds),
+        own_task: &env.spec().tasks[0],
         grid: &grid,
         dir,
         start,
@@ -556,9 +615,8 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
             dir.display()
         )));
     };
-    let mut env = envs::make(&cfg.env, &cfg.env_options())?;
+    let (env, ds) = env_and_dataset(cfg, dir)?;
     let codec = IoCodec::new(env.spec())?;
-    let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
     struct EvalTask<'a> {
         cfg: &'a TrainConfig,
         codec: &'a IoCodec,
@@ -585,15 +643,27 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
 }
 
 /// The loop itself, for any [`Agent`].
+///
+/// When the evaluation grid holds the run's own (task, K) cell, the main evaluation
+/// (`evals.jsonl`) is that cell's rollouts — the same labelled states, seeds and environments,
+/// hence the same returns — instead of a second identical evaluation.
 fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     mut agent: A,
-    cfg: &TrainConfig,
-    codec: &IoCodec,
-    ds: &Dataset,
-    grid: &[(String, f64)],
-    dir: &Path,
-    start: u64,
+    t: &TrainTask<'_>,
 ) -> Result<RunSummary> {
+    let TrainTask {
+        cfg,
+        codec,
+        ds,
+        train_ds,
+        own_task,
+        grid,
+        dir,
+        start,
+    } = *t;
+    let own_cell = grid
+        .iter()
+        .position(|(task, k)| task == own_task && *k == cfg.dynamics);
     let device = agent.device().clone();
     let metrics_path = dir.join("metrics.jsonl");
     let evals_path = dir.join("evals.jsonl");
@@ -622,7 +692,7 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
         _ => sampler_cfg,
     };
     let sampler_seed = cfg.seed ^ start.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    let mut sampler = WindowSampler::new(ds, sampler_cfg, sampler_seed)?;
+    let mut sampler = WindowSampler::new(train_ds, sampler_cfg, sampler_seed)?;
     let mut batch = sampler.sample();
 
     let bar = progress::bar(cfg.steps, "training");
@@ -657,7 +727,23 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
                     value: f64::NAN,
                 });
             }
-            let returns = evaluate(&agent, cfg, codec, ds, step / cfg.eval_every)?;
+            let eval_index = step / cfg.eval_every;
+            let mut cells = Vec::with_capacity(grid.len());
+            for (task, k) in grid {
+                let returns = evaluate_on(&agent, cfg, codec, ds, eval_index, task, *k)?;
+                cells.push(GridEvalRecord {
+                    step,
+                    task: task.clone(),
+                    dynamics: *k,
+                    iqm: iqm(&returns)?,
+                    mean: mean(&returns)?,
+                    returns,
+                });
+            }
+            let returns = match own_cell {
+                Some(i) => cells[i].returns.clone(),
+                None => evaluate(&agent, cfg, codec, ds, eval_index)?,
+            };
             let rec = EvalRecord {
                 step,
                 iqm: iqm(&returns)?,
@@ -670,19 +756,10 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
             )?;
             bar.set_message(format!("iqm {:.3}", rec.iqm));
             evals.push(rec);
-            for (task, k) in grid {
-                let returns = evaluate_on(&agent, cfg, codec, ds, step / cfg.eval_every, task, *k)?;
-                let cell = GridEvalRecord {
-                    step,
-                    task: task.clone(),
-                    dynamics: *k,
-                    iqm: iqm(&returns)?,
-                    mean: mean(&returns)?,
-                    returns,
-                };
+            for cell in &cells {
                 append_line(
                     &grid_path,
-                    &serde_json::to_string(&cell).map_err(|e| Error::BadInput(e.to_string()))?,
+                    &serde_json::to_string(cell).map_err(|e| Error::BadInput(e.to_string()))?,
                 )?;
             }
             save_checkpoint(&agent, dir, step)?;
