@@ -188,5 +188,30 @@ fn miniature_environment_experiment_pads_and_reports() {
     );
     assert!(md.contains("K = 1 (test)"), "{md}");
     assert!(is_png(&out.join("report/environment_curves.png")));
+    let rep = out.join("again");
+    let (ok, log2) = fpmem(&[
+        "report",
+        o,
+        "--out",
+        rep.to_str().unwrap(),
+        "--all-steps",
+        "--train-dynamics",
+        "none",
+    ]);
+    assert!(ok, "{log2}");
+    assert!(
+        std::fs::read_to_string(rep.join("exorl.md"))
+            .unwrap()
+            .contains("K = 1 (test)")
+    );
+    let (ok, log3) = fpmem(&[
+        "report",
+        o,
+        "--out",
+        rep.to_str().unwrap(),
+        "--train-dynamics",
+        "x",
+    ]);
+    assert!(!ok && log3.contains("is not a number"), "{log3}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -7,14 +7,8 @@
 #   CUDARC_CUDA_VERSION=13000 cargo build --release --features cuda --bin fpmem
 #   CUDARC_CUDA_VERSION=13000 cargo bench --features cuda --bench memory --no-run
 #   (strip both, tar + xz them into .cuda-bin/bins.tar.xz, carry .cuda-bin)
-set -u
-BIN=${BIN:-.cuda-bin}
-OUT=${OUT:-out}
-mkdir -p "$OUT"
-[ -f "$BIN/fpmem" ] || (cd "$BIN" && tar xJf bins.tar.xz)
-export CUDA_PATH=${CUDA_PATH:-/usr/local/cuda}
-export LD_LIBRARY_PATH=$CUDA_PATH/lib64:${LD_LIBRARY_PATH:-}
-step() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
+source "$(dirname "$0")/setup.sh"
+step() { log "$@"; }
 
 # CubeCL's compiled-kernel (PTX) and autotune caches in .cubecl-cache/ (git-ignored): a later
 # call that carries the folder back skips most of the first-call JIT compilation. The cache

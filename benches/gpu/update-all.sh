@@ -6,20 +6,14 @@
 # contended and are not reported. Phase 2 re-runs them one at a time from the warm cache: those
 # are the numbers. Writes $OUT/update_phase1/*.txt, $OUT/bench_update.jsonl, and the cache back
 # as $OUT/cubecl-cache.tar.gz. Expects the stripped CUDA `fpmem` in $BIN (see measure.sh).
-set -u
-BIN=${BIN:-.cuda-bin}
-OUT=${OUT:-out}
+source "$(dirname "$0")/setup.sh"
 mkdir -p "$OUT/update_phase1"
-[ -f "$BIN/fpmem" ] || (cd "$BIN" && tar xJf bins.tar.xz)
-export CUDA_PATH=${CUDA_PATH:-/usr/local/cuda}
-export LD_LIBRARY_PATH=$CUDA_PATH/lib64:${LD_LIBRARY_PATH:-}
 export CUBECL_AUTOTUNE_LEVEL=${CUBECL_AUTOTUNE_LEVEL:-minimal}
 CACHE=${CUBECL_CACHE:-.cubecl-cache}
 mkdir -p "$CACHE"
 [ -f "$BIN/cubecl-cache.tar.gz" ] && tar xzf "$BIN/cubecl-cache.tar.gz" -C "$CACHE"
 [ -f cubecl.toml ] || printf '[compilation]\ncache = { file = "%s" }\n[autotune]\ncache = { file = "%s" }\n' \
     "$(cd "$CACHE" && pwd)" "$(cd "$CACHE" && pwd)" > cubecl.toml
-log() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader > "$OUT/machine.txt" 2>&1
 CASES=${CASES:-"fb-gru:32 fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack:4 td3-gru:32"}
 P1=${PHASE1_TIMEOUT:-330}

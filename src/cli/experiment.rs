@@ -531,6 +531,7 @@ fn exorl_report(
         title,
         train,
         selection,
+        None,
     )?;
     println!("{}", files.report.to_markdown()?);
     eprintln!(

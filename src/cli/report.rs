@@ -23,10 +23,16 @@ pub struct ReportArgs {
     /// Count every checkpoint, whatever its step (overrides `--max-step`).
     #[arg(long)]
     pub all_steps: bool,
-    /// ExORL runs: the training dynamics K (labels the evaluation Ks train / interpolation /
-    /// extrapolation; empty for the environment experiment).
-    #[arg(long, value_delimiter = ',', default_value = "0.5,1.5")]
-    pub train_dynamics: Vec<f64>,
+    /// ExORL runs: the training dynamics K, comma separated (labels the evaluation Ks train /
+    /// interpolation / extrapolation); `none` for the environment experiment.
+    #[arg(long, default_value = "0.5,1.5")]
+    pub train_dynamics: String,
+    /// ExORL runs: only checkpoints at steps ≤ this count (default: all).
+    #[arg(long)]
+    pub exorl_max_step: Option<u64>,
+    /// ExORL runs: the report's title.
+    #[arg(long, default_value = "ExORL zero-shot results")]
+    pub exorl_title: String,
     /// ExORL runs: checkpoint selection.
     #[arg(long, value_enum, default_value_t = super::experiment::SelectionArg::PerDynamics)]
     pub selection: super::experiment::SelectionArg,
@@ -73,13 +79,27 @@ pub fn run(args: ReportArgs) -> CliResult {
         .cloned()
         .collect();
     if !grid_runs.is_empty() {
+        let train: Vec<f64> = match args.train_dynamics.trim() {
+            "" | "none" => Vec::new(),
+            list => list
+                .split(',')
+                .map(|k| {
+                    k.trim().parse::<f64>().map_err(|e| {
+                        format!(
+                            "--train-dynamics: `{k}` is not a number ({e}); use e.g. 0.5,1.5 or none"
+                        )
+                    })
+                })
+                .collect::<Result<_, _>>()?,
+        };
         let ex = crate::report::write_exorl_report(
             &grid_runs,
             &args.out,
             "exorl",
-            "ExORL zero-shot results",
-            &args.train_dynamics,
+            &args.exorl_title,
+            &train,
             args.selection.into(),
+            args.exorl_max_step,
         )?;
         eprintln!(
             "ExORL ({} runs with an evaluation grid): wrote {}, {}, {}{}",

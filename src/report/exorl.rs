@@ -399,10 +399,11 @@ fn domain_label(r: &Run) -> String {
     }
 }
 
-/// Builds the report from `runs` (those without an evaluation grid are skipped with a note).
-/// `train_dynamics` labels the K columns and defines the ratios; TD3-GRU runs of the
-/// environment experiment (trained on the test domain) join the cross-domain rows of their
-/// domain.
+/// Builds the report from `runs` (those without an evaluation grid are skipped with a note),
+/// counting only checkpoints at steps ≤ `max_step` (`None`: all — e.g. to compare methods at the
+/// same budget while some runs are still going). `train_dynamics` labels the K columns and
+/// defines the ratios; TD3-GRU runs of the environment experiment (trained on the test domain)
+/// join the cross-domain rows of their domain.
 ///
 /// # Errors
 /// [`Error::BadInput`] when no run has an evaluation grid; a NaN score.
@@ -411,7 +412,17 @@ pub fn exorl_report(
     title: &str,
     train_dynamics: &[f64],
     selection: Selection,
+    max_step: Option<u64>,
 ) -> Result<ExorlReport> {
+    let runs: Vec<Run> = runs
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            r.grid.retain(|c| max_step.is_none_or(|m| c.step <= m));
+            r
+        })
+        .collect();
+    let runs = &runs[..];
     // Without training Ks there is nothing to select on but each K itself.
     let selection = if train_dynamics.is_empty() {
         Selection::PerDynamics
@@ -863,7 +874,7 @@ mod tests {
 
     #[test]
     fn selection_and_aggregation_match_hand_computation() {
-        let rep = exorl_report(&runs(), "t", &[0.5], Selection::PerDynamics).unwrap();
+        let rep = exorl_report(&runs(), "t", &[0.5], Selection::PerDynamics, None).unwrap();
         assert_eq!(rep.dynamics, vec![0.5, 2.0]);
         let d = &rep.domains[0];
         assert_eq!(d.tasks, vec!["a", "b"]);
@@ -913,7 +924,7 @@ mod tests {
 
     #[test]
     fn train_dynamics_selection_uses_one_step() {
-        let rep = exorl_report(&runs(), "t", &[0.5], Selection::TrainDynamics).unwrap();
+        let rep = exorl_report(&runs(), "t", &[0.5], Selection::TrainDynamics, None).unwrap();
         let fb = rep.domains[0]
             .methods
             .iter()
@@ -931,7 +942,7 @@ mod tests {
         let mut rs = runs();
         // Seed 1 of FB-GRU has not reached step 10 at K = 0.5: only step 0 is common.
         rs[1].grid.retain(|c| c.step == 0);
-        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics).unwrap();
+        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None).unwrap();
         let fb = rep.domains[0]
             .methods
             .iter()
@@ -939,6 +950,14 @@ mod tests {
             .unwrap();
         assert_eq!(fb.all[&KKey(0.5)].step, 0);
         close(fb.all[&KKey(0.5)].value.mean, 17.5);
+        // A step budget does the same for every run.
+        let rep = exorl_report(&runs(), "t", &[0.5], Selection::PerDynamics, Some(5)).unwrap();
+        let d = &rep.domains[0];
+        assert!(
+            d.methods
+                .iter()
+                .all(|m| m.all.values().all(|s| s.step == 0))
+        );
     }
 
     #[test]
@@ -948,12 +967,12 @@ mod tests {
             r.grid.clear();
         }
         assert!(matches!(
-            exorl_report(&rs, "t", &[0.5], Selection::PerDynamics),
+            exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None),
             Err(Error::BadInput(_))
         ));
         let mut rs = runs();
         rs[5].grid.clear();
-        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics).unwrap();
+        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None).unwrap();
         assert_eq!(rep.notes.len(), 1);
     }
 }

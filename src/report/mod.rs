@@ -58,7 +58,8 @@ pub struct ExorlFiles {
     pub report: exorl::ExorlReport,
 }
 
-/// Builds the ExORL report of `runs` (see [`exorl`]) and writes `out/<stem>.md`,
+/// Builds the ExORL report of `runs` (see [`exorl`]; checkpoints at steps ≤ `max_step`) and
+/// writes `out/<stem>.md`,
 /// `out/<stem>.csv`, `out/<stem>_curves.png` and, with several evaluation Ks,
 /// `out/<stem>_dynamics.png`, creating `out`.
 ///
@@ -71,9 +72,10 @@ pub fn write_exorl_report(
     title: &str,
     train_dynamics: &[f64],
     selection: exorl::Selection,
+    max_step: Option<u64>,
 ) -> Result<ExorlFiles> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let report = exorl::exorl_report(runs, title, train_dynamics, selection)?;
+    let report = exorl::exorl_report(runs, title, train_dynamics, selection, max_step)?;
     let table_md = out.join(format!("{stem}.md"));
     let table_csv = out.join(format!("{stem}.csv"));
     write_atomic(&table_md, &report.to_markdown()?)?;
