@@ -288,3 +288,40 @@ fn checkpoints_round_trip_and_reject_other_architectures() {
     let err = bigger.load(&dir).unwrap_err();
     assert!(matches!(err, fpmem::Error::BadCheckpoint { .. }), "{err}");
 }
+
+#[test]
+fn rollouts_take_one_z_per_environment() {
+    use fpmem::eval::zero_shot::{MemoryMode, rollout};
+    let (_, codec) = random_dataset("StatelessPendulumHard", 1, "zrows");
+    let device = Default::default();
+    let agent = tiny_fb(&codec).init::<AB>(&device, 3).unwrap();
+    let make = |n: usize| {
+        (0..n)
+            .map(|_| envs::make("StatelessPendulumHard", &EnvOptions::default()).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let seeds = [Some(1), Some(2)];
+    let z1 = Tensor::<NdArray, 2>::from_data(TensorData::new(vec![0.5f32; 8], [1, 8]), &device);
+    let run = |z: Tensor<NdArray, 2>, mode| {
+        rollout(
+            &agent.policy(),
+            &codec,
+            &mut make(2),
+            &seeds,
+            Some(z),
+            mode,
+            &device,
+        )
+    };
+    for mode in [MemoryMode::Carried, MemoryMode::Recondition { window: 3 }] {
+        // One z for every environment ≡ the same z given per environment.
+        let shared = run(z1.clone(), mode).unwrap();
+        let per_env = run(z1.clone().repeat_dim(0, 2), mode).unwrap();
+        assert_eq!(shared, per_env);
+        // Another row count is a shape error.
+        assert!(matches!(
+            run(z1.clone().repeat_dim(0, 3), mode),
+            Err(fpmem::Error::Shape { .. })
+        ));
+    }
+}

@@ -119,12 +119,15 @@ pub enum MemoryMode {
     Carried,
 }
 
-/// Returns of `envs.len()` zero-shot rollouts of `policy` with task vector `z: [1, d]` (`None`
-/// for single-task agents), env `i` reset with `seeds[i]`, deterministic actions.
+/// Returns of `envs.len()` zero-shot rollouts of `policy` with task vector `z` (`None` for
+/// single-task agents): `[1, d]` for every environment, or `[n, d]` with row `i` for env `i`
+/// (several tasks rolled out in one batch); env `i` reset with `seeds[i]`, deterministic
+/// actions.
 ///
 /// # Errors
 /// [`Error::InvalidConfig`] for no environments, a seed count that does not match, or a window
-/// of 0; errors of the policy and the environments.
+/// of 0; [`Error::Shape`] for a z of another row count; errors of the policy and the
+/// environments.
 pub fn rollout<B: Backend, P: Policy<B>>(
     policy: &P,
     codec: &IoCodec,
@@ -157,7 +160,18 @@ pub fn rollout<B: Backend, P: Policy<B>>(
         codec.encode_obs_into(&obs, &mut enc);
         hist[i].push(&enc, &zero_action);
     }
-    let zb = z.map(|z| z.repeat_dim(0, n));
+    let zb = match z {
+        Some(z) if z.dims()[0] == 1 => Some(z.repeat_dim(0, n)),
+        Some(z) if z.dims()[0] == n => Some(z),
+        Some(z) => {
+            return Err(Error::Shape {
+                what: "rollout z".into(),
+                expected: format!("[1, d] or [{n}, d]"),
+                got: format!("{:?}", z.dims()),
+            });
+        }
+        None => None,
+    };
     let mut state = policy.init_state(n, device);
     while running.iter().any(|&r| r) {
         let mut obs = Vec::with_capacity(n * window * ow);

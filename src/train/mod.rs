@@ -94,42 +94,73 @@ pub fn eval_grid(cfg: &TrainConfig, env_tasks: &[String]) -> Vec<(String, f64)> 
         .collect()
 }
 
-/// Evaluates an agent on `task` at dynamics `k` (one cell of the evaluation grid): z from
-/// `cfg.z_labels` dataset states labelled with `task`'s reward recomputed from the stored
-/// states by the environment at `k`, then `cfg.eval_rollouts` zero-shot rollouts at `k`.
-pub fn evaluate_on<B: AutodiffBackend, A: Agent<B>>(
+/// Evaluates an agent on every cell `(task, k)` of `cells` (the evaluation grid) in one batched
+/// rollout: per cell, z from `cfg.z_labels` dataset states labelled with `task`'s reward
+/// recomputed from the stored states by the environment at `k`, then `cfg.eval_rollouts`
+/// zero-shot rollouts at `k` — every cell's rollouts stepped together, so the policy runs once
+/// per time step for the whole grid. Returns each cell's rollout returns, in `cells` order. The
+/// labels and reset seeds of a cell are those a single-cell evaluation would use.
+pub fn evaluate_cells<B: AutodiffBackend, A: Agent<B>>(
     agent: &A,
     cfg: &TrainConfig,
     codec: &IoCodec,
     ds: &Dataset,
     eval_index: u64,
-    task: &str,
-    k: f64,
-) -> Result<Vec<f64>> {
-    let options = cfg.env_options().with_dynamics(k).with_task(task);
-    let labeller = envs::make(&cfg.env, &options)?;
-    let space = labeller.spec().action_space.clone();
-    let labels = labelled_goals_with(
-        ds,
+    cells: &[(String, f64)],
+) -> Result<Vec<Vec<f64>>> {
+    if cells.is_empty() {
+        return Ok(Vec::new());
+    }
+    let device = agent.device().clone();
+    let mut zs = Vec::with_capacity(cells.len());
+    let mut envs = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
+    let mut seeds = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
+    for (task, k) in cells {
+        let options = cfg.env_options().with_dynamics(*k).with_task(task);
+        let labeller = envs::make(&cfg.env, &options)?;
+        let space = labeller.spec().action_space.clone();
+        let labels = labelled_goals_with(
+            ds,
+            codec,
+            cfg.z_labels,
+            cfg.seed ^ (0xE7A1 + eval_index),
+            |ep, t| {
+                let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
+                    Error::BadInput(format!("row {t}: stored action does not fit the env"))
+                })?;
+                let r = labeller.task_reward(
+                    task,
+                    &crate::envs::Transition {
+                        state: ep.state(t - 1),
+                        action: &action,
+                        next_state: ep.state(t),
+                    },
+                )?;
+                Ok(r as f32)
+            },
+        )?;
+        if let Some(z) = labels_z(agent, codec, labels, &device)? {
+            zs.push(z.repeat_dim(0, cfg.eval_rollouts));
+        }
+        for i in 0..cfg.eval_rollouts {
+            envs.push(envs::make(&cfg.env, &options)?);
+            seeds.push(Some(rollout_seed(cfg, eval_index, i)));
+        }
+    }
+    let z = (!zs.is_empty()).then(|| Tensor::cat(zs, 0));
+    let returns = rollout(
+        &agent.policy(),
         codec,
-        cfg.z_labels,
-        cfg.seed ^ (0xE7A1 + eval_index),
-        |ep, t| {
-            let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
-                Error::BadInput(format!("row {t}: stored action does not fit the env"))
-            })?;
-            let r = labeller.task_reward(
-                task,
-                &crate::envs::Transition {
-                    state: ep.state(t - 1),
-                    action: &action,
-                    next_state: ep.state(t),
-                },
-            )?;
-            Ok(r as f32)
-        },
+        &mut envs,
+        &seeds,
+        z,
+        memory_mode(cfg),
+        &device,
     )?;
-    score(agent, cfg, codec, labels, &options, eval_index)
+    Ok(returns
+        .chunks(cfg.eval_rollouts)
+        .map(<[f64]>::to_vec)
+        .collect())
 }
 
 /// What a finished run reports.
@@ -337,33 +368,59 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
     score(agent, cfg, codec, labels, &cfg.env_options(), eval_index)
 }
 
-/// z from reward-labelled goals (`[n, n_g]` row-major, `[n]`), then `cfg.eval_rollouts`
-/// zero-shot rollouts in environments built with `options`, in the memory mode
-/// `cfg.eval_memory`; the rollouts' returns.
+/// The agent's z (`[1, d]`; `None` for single-task agents) from reward-labelled goals
+/// (`[n, n_g]` row-major, `[n]`).
+fn labels_z<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    codec: &IoCodec,
+    (goals, rewards): (Vec<f32>, Vec<f32>),
+    device: &B::Device,
+) -> Result<Option<Tensor<B::InnerBackend, 2>>> {
+    let n = rewards.len();
+    let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), device);
+    let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), device);
+    agent.task_z(goals, rewards)
+}
+
+/// Reset seed of rollout `i` of evaluation `eval_index`.
+fn rollout_seed(cfg: &TrainConfig, eval_index: u64, i: usize) -> u64 {
+    1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i as u64
+}
+
+fn memory_mode(cfg: &TrainConfig) -> MemoryMode {
+    match cfg.eval_memory {
+        EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
+        EvalMemory::Carried => MemoryMode::Carried,
+    }
+}
+
+/// z from reward-labelled goals, then `cfg.eval_rollouts` zero-shot rollouts in environments
+/// built with `options`, in the memory mode `cfg.eval_memory`; the rollouts' returns.
 fn score<B: AutodiffBackend, A: Agent<B>>(
     agent: &A,
     cfg: &TrainConfig,
     codec: &IoCodec,
-    (goals, rewards): (Vec<f32>, Vec<f32>),
+    labels: (Vec<f32>, Vec<f32>),
     options: &EnvOptions,
     eval_index: u64,
 ) -> Result<Vec<f64>> {
     let device = agent.device().clone();
-    let n = rewards.len();
-    let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), &device);
-    let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), &device);
-    let z = agent.task_z(goals, rewards)?;
+    let z = labels_z(agent, codec, labels, &device)?;
     let mut envs = (0..cfg.eval_rollouts)
         .map(|_| envs::make(&cfg.env, options))
         .collect::<Result<Vec<_>>>()?;
-    let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts as u64)
-        .map(|i| Some(1_000_000 + cfg.seed * 10_000 + eval_index * 100 + i))
+    let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts)
+        .map(|i| Some(rollout_seed(cfg, eval_index, i)))
         .collect();
-    let mode = match cfg.eval_memory {
-        EvalMemory::Recondition => MemoryMode::Recondition { window: cfg.window },
-        EvalMemory::Carried => MemoryMode::Carried,
-    };
-    rollout(&agent.policy(), codec, &mut envs, &seeds, z, mode, &device)
+    rollout(
+        &agent.policy(),
+        codec,
+        &mut envs,
+        &seeds,
+        z,
+        memory_mode(cfg),
+        &device,
+    )
 }
 
 /// Runs training into `dir` on `device` from step 0 (files of an earlier run in `dir` are
@@ -729,8 +786,8 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
             }
             let eval_index = step / cfg.eval_every;
             let mut cells = Vec::with_capacity(grid.len());
-            for (task, k) in grid {
-                let returns = evaluate_on(&agent, cfg, codec, ds, eval_index, task, *k)?;
+            let grid_returns = evaluate_cells(&agent, cfg, codec, ds, eval_index, grid)?;
+            for ((task, k), returns) in grid.iter().zip(grid_returns) {
                 cells.push(GridEvalRecord {
                     step,
                     task: task.clone(),
