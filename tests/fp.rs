@@ -324,4 +324,34 @@ fn rollouts_take_one_z_per_environment() {
             Err(fpmem::Error::Shape { .. })
         ));
     }
+    // 16 environments are stepped in parallel threads (one per 8): reversing the seeds reverses
+    // the returns exactly, so every environment got its own action row back.
+    let seeds: Vec<Option<u64>> = (0..16).map(Some).collect();
+    let rev: Vec<Option<u64>> = seeds.iter().rev().copied().collect();
+    let a = rollout(
+        &agent.policy(),
+        &codec,
+        &mut make(16),
+        &seeds,
+        Some(z1.clone()),
+        MemoryMode::Carried,
+        &device,
+    )
+    .unwrap();
+    let mut b = rollout(
+        &agent.policy(),
+        &codec,
+        &mut make(16),
+        &rev,
+        Some(z1),
+        MemoryMode::Carried,
+        &device,
+    )
+    .unwrap();
+    b.reverse();
+    assert_eq!(a, b);
+    assert!(
+        a.windows(2).any(|w| w[0] != w[1]),
+        "different seeds, different returns: {a:?}"
+    );
 }

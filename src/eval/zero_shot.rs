@@ -68,6 +68,15 @@ pub fn labelled_goals_with(
     Ok((goals, rewards))
 }
 
+/// One environment of a rollout batch with its history, return and running flag.
+struct Slot<'a> {
+    i: usize,
+    env: &'a mut Box<dyn ContextualEnv>,
+    hist: &'a mut History,
+    ret: &'a mut f64,
+    run: &'a mut bool,
+}
+
 /// The last L encoded observations and previous actions of one rollout.
 #[derive(Debug, Clone)]
 struct History {
@@ -154,6 +163,12 @@ pub fn rollout<B: Backend, P: Policy<B>>(
     let mut running = vec![true; n];
     let zero_action = vec![0.0; aw];
     let mut enc = Vec::with_capacity(ow);
+    // One thread per 8 environments at most (small batches, e.g. POPGym's 10 rollouts, stay on
+    // this thread: their steps cost less than a thread start).
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |p| p.get())
+        .min(n / 8)
+        .max(1);
     for i in 0..n {
         let obs = envs[i].reset(seeds[i]);
         enc.clear();
@@ -203,28 +218,61 @@ pub fn rollout<B: Backend, P: Policy<B>>(
             .convert::<f32>()
             .into_vec()
             .map_err(|e| Error::BadInput(format!("reading actions: {e:?}")))?;
-        for i in 0..n {
-            if !running[i] {
-                continue;
+        // Step the environments, in parallel threads when there are many (the evaluation grid
+        // of a DeepMind-Control run: MuJoCo steps dominate); each environment's trajectory is
+        // the same either way.
+        let mut items: Vec<Slot<'_>> = envs
+            .iter_mut()
+            .zip(hist.iter_mut())
+            .zip(returns.iter_mut().zip(running.iter_mut()))
+            .enumerate()
+            .map(|(i, ((env, hist), (ret, run)))| Slot {
+                i,
+                env,
+                hist,
+                ret,
+                run,
+            })
+            .collect();
+        let step_all = |slots: &mut [Slot<'_>]| -> Result<()> {
+            let mut enc = Vec::with_capacity(ow);
+            for slot in slots.iter_mut().filter(|s| *s.run) {
+                let row = &acts[slot.i * aw..(slot.i + 1) * aw];
+                let (action, encoded) = if discrete {
+                    let k = argmax(row);
+                    let a = crate::envs::Action::Discrete(k);
+                    let e = codec.encode_action(&a);
+                    (a, e)
+                } else {
+                    (codec.decode_continuous(row), row.to_vec())
+                };
+                let step = slot.env.step(&action)?;
+                *slot.ret += step.reward;
+                if step.terminated || step.truncated {
+                    *slot.run = false;
+                    continue;
+                }
+                enc.clear();
+                codec.encode_obs_into(&step.observation, &mut enc);
+                slot.hist.push(&enc, &encoded);
             }
-            let row = &acts[i * aw..(i + 1) * aw];
-            let (action, encoded) = if discrete {
-                let k = argmax(row);
-                let a = crate::envs::Action::Discrete(k);
-                let e = codec.encode_action(&a);
-                (a, e)
-            } else {
-                (codec.decode_continuous(row), row.to_vec())
-            };
-            let step = envs[i].step(&action)?;
-            returns[i] += step.reward;
-            if step.terminated || step.truncated {
-                running[i] = false;
-                continue;
-            }
-            enc.clear();
-            codec.encode_obs_into(&step.observation, &mut enc);
-            hist[i].push(&enc, &encoded);
+            Ok(())
+        };
+        if threads > 1 {
+            let chunk = n.div_ceil(threads);
+            std::thread::scope(|sc| {
+                let handles: Vec<_> = items
+                    .chunks_mut(chunk)
+                    .map(|c| sc.spawn(|| step_all(c)))
+                    .collect();
+                handles.into_iter().try_for_each(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(Error::BadInput("an environment step panicked".into()))
+                    })
+                })
+            })?;
+        } else {
+            step_all(&mut items)?;
         }
     }
     Ok(returns)
