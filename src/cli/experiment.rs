@@ -182,17 +182,14 @@ impl ExorlArgs {
     /// The base configuration: the preset (ExORL flavour: carried memory at evaluation; `paper`
     /// = 1M steps, L `paper_window`, 5,000 episodes per dataset), the TOML file, then flags.
     fn base(&self, paper_window: usize) -> crate::Result<TrainConfig> {
-        let mut base = TrainConfig::preset(&self.preset)?;
-        if self.preset == "paper" {
-            base.steps = 1_000_000;
-            base.window = paper_window;
-            base.collect_episodes = 5_000;
-        }
-        base.eval_memory = crate::train::EvalMemory::Carried;
-        let mut base = match &self.config {
-            Some(p) => TrainConfig::from_toml_file(p, &base)?,
-            None => base,
-        };
+        let mut base = preset_and_file(&self.preset, self.config.as_deref(), |base| {
+            if self.preset == "paper" {
+                base.steps = 1_000_000;
+                base.window = paper_window;
+                base.collect_episodes = 5_000;
+            }
+            base.eval_memory = crate::train::EvalMemory::Carried;
+        })?;
         if let Some(s) = self.steps {
             base.steps = s;
         }
@@ -210,7 +207,26 @@ impl ExorlArgs {
     }
 
     fn methods(&self) -> crate::Result<Vec<Method>> {
-        self.methods.iter().map(|m| Method::parse(m)).collect()
+        parse_methods(&self.methods)
+    }
+}
+
+/// Method names (`agent-memory`) parsed.
+fn parse_methods(names: &[String]) -> crate::Result<Vec<Method>> {
+    names.iter().map(|m| Method::parse(m)).collect()
+}
+
+/// Preset `preset`, adjusted by `adjust`, then the TOML overrides of `config` (if any).
+fn preset_and_file(
+    preset: &str,
+    config: Option<&std::path::Path>,
+    adjust: impl FnOnce(&mut TrainConfig),
+) -> crate::Result<TrainConfig> {
+    let mut base = TrainConfig::preset(preset)?;
+    adjust(&mut base);
+    match config {
+        Some(p) => TrainConfig::from_toml_file(p, &base),
+        None => Ok(base),
     }
 }
 
@@ -286,20 +302,12 @@ pub fn run(cmd: ExperimentCommand) -> CliResult {
 }
 
 fn run_popgym(args: PopgymArgs) -> CliResult {
-    let base = TrainConfig::preset(&args.preset)?;
-    let mut base = match &args.config {
-        Some(p) => TrainConfig::from_toml_file(p, &base)?,
-        None => base,
-    };
+    let mut base = preset_and_file(&args.preset, args.config.as_deref(), |_| {})?;
     if let Some(s) = args.steps {
         base.steps = s;
     }
     base.validate()?;
-    let methods = args
-        .methods
-        .iter()
-        .map(|m| Method::parse(m))
-        .collect::<crate::Result<Vec<_>>>()?;
+    let methods = parse_methods(&args.methods)?;
     for e in &args.envs {
         crate::envs::make(e, &crate::envs::EnvOptions::default())?;
     }
@@ -316,48 +324,21 @@ fn run_popgym(args: PopgymArgs) -> CliResult {
     );
     let t = Instant::now();
     sweep::prepare_datasets(&runs, args.episodes.unwrap_or(base.collect_episodes))?;
-    let bar = super::progress::bar(runs.len() as u64, "runs");
-    let on_done = |i: usize, o: &RunOutcome| {
-        let r = &runs[i];
-        let what = match o {
-            RunOutcome::Skipped => "already finished".to_string(),
-            RunOutcome::Finished(best) => format!("best IQM {best:.3}"),
-            RunOutcome::Failed(e) => format!("FAILED: {e}"),
-        };
-        bar.println(format!(
-            "[{:>6.0} s] {} {} seed {}: {what}",
-            t.elapsed().as_secs_f64(),
-            r.config.env,
-            r.config.method_name(),
-            r.config.seed
-        ));
-        if !bar.is_hidden() {
-            bar.inc(1);
-        } else {
-            eprintln!(
-                "[{:>6.0} s] {} {} seed {}: {what}",
-                t.elapsed().as_secs_f64(),
+    let failed = train_grid(
+        &runs,
+        args.jobs,
+        args.backend,
+        t,
+        &|r| {
+            format!(
+                "{} {} seed {}",
                 r.config.env,
                 r.config.method_name(),
                 r.config.seed
-            );
-        }
-    };
-    let outcomes = crate::with_backend!(args.backend, |Bk, device| {
-        Ok::<_, Box<dyn std::error::Error>>(sweep::run_grid::<Autodiff<Bk>>(
-            &runs, args.jobs, &device, &on_done,
-        ))
-    })?;
-    bar.finish_and_clear();
-    let failed = outcomes
-        .iter()
-        .filter(|o| matches!(o, RunOutcome::Failed(_)))
-        .count();
-    eprintln!(
-        "{} runs done in {:.0} s, {failed} failed",
-        outcomes.len(),
-        t.elapsed().as_secs_f64()
-    );
+            )
+        },
+        &|iqm| format!("best IQM {iqm:.3}"),
+    )?;
     let finished: Vec<std::path::PathBuf> = runs
         .iter()
         .filter(|r| sweep::is_finished(&r.dir, r.config.steps))
@@ -460,25 +441,28 @@ fn prepare_exorl_datasets(
     Ok(0)
 }
 
-/// Trains every run of a grid, printing each outcome; returns the number of failures.
+/// Trains every run of a grid, printing each outcome as `[time since t] label(run): what`
+/// (`best(iqm)` for a finished run); returns the number of failures.
 fn train_grid(
     runs: &[GridRun],
     jobs: usize,
     backend: BackendKind,
+    t: Instant,
+    label: &(dyn Fn(&GridRun) -> String + Sync),
+    best: &(dyn Fn(f64) -> String + Sync),
 ) -> Result<usize, Box<dyn std::error::Error>> {
-    let t = Instant::now();
     let bar = super::progress::bar(runs.len() as u64, "runs");
     let on_done = |i: usize, o: &RunOutcome| {
         let r = &runs[i];
         let what = match o {
             RunOutcome::Skipped => "already finished".to_string(),
-            RunOutcome::Finished(best) => format!("best own-task IQM {best:.1}"),
+            RunOutcome::Finished(iqm) => best(*iqm),
             RunOutcome::Failed(e) => format!("FAILED: {e}"),
         };
         let line = format!(
             "[{:>6.0} s] {}: {what}",
             t.elapsed().as_secs_f64(),
-            r.dir.display()
+            label(r)
         );
         if bar.is_hidden() {
             eprintln!("{line}");
@@ -575,17 +559,17 @@ fn run_dynamics(args: DynamicsArgs) -> CliResult {
         exp.eval_dynamics(),
         args.out.display()
     );
-    prepare_exorl_datasets(&exp.datasets(&root)?, c, &exp.base)?;
-    let failed = train_grid(&runs, c.jobs, c.backend)?;
-    exorl_report(
+    let needs = exp.datasets(&root)?;
+    let report = ("dynamics", "Zero-shot RL under changed dynamics");
+    run_exorl(
         &runs,
+        &needs,
+        c,
+        &exp.base,
         &args.out,
-        "dynamics",
-        "Zero-shot RL under changed dynamics",
+        report,
         &exp.train_dynamics,
-        c.selection.into(),
-    )?;
-    Ok(if failed == 0 { 0 } else { 1 })
+    )
 }
 
 fn run_environment(args: EnvironmentArgs) -> CliResult {
@@ -615,15 +599,31 @@ fn run_environment(args: EnvironmentArgs) -> CliResult {
         exp.base.steps,
         args.out.display()
     );
-    prepare_exorl_datasets(&exp.datasets(&root)?, c, &exp.base)?;
-    let failed = train_grid(&runs, c.jobs, c.backend)?;
-    exorl_report(
-        &runs,
-        &args.out,
-        "environment",
-        "Zero-shot environment generalisation",
-        &[],
-        c.selection.into(),
+    let needs = exp.datasets(&root)?;
+    let report = ("environment", "Zero-shot environment generalisation");
+    run_exorl(&runs, &needs, c, &exp.base, &args.out, report, &[])
+}
+
+/// An ExORL experiment after its definition: collect the missing datasets, train the grid, write
+/// the report `(file stem, title)` (training Ks `train`); exit code 1 if a run failed.
+fn run_exorl(
+    runs: &[GridRun],
+    needs: &[DatasetNeed],
+    c: &ExorlArgs,
+    base: &TrainConfig,
+    out: &std::path::Path,
+    (stem, title): (&str, &str),
+    train: &[f64],
+) -> CliResult {
+    prepare_exorl_datasets(needs, c, base)?;
+    let failed = train_grid(
+        runs,
+        c.jobs,
+        c.backend,
+        Instant::now(),
+        &|r| r.dir.display().to_string(),
+        &|iqm| format!("best own-task IQM {iqm:.1}"),
     )?;
+    exorl_report(runs, out, stem, title, train, c.selection.into())?;
     Ok(if failed == 0 { 0 } else { 1 })
 }

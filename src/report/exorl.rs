@@ -196,31 +196,28 @@ fn argmax_step(steps: &[u64], score: impl Fn(u64) -> Result<f64>) -> Result<Opti
     Ok(best.map(|b| b.0))
 }
 
-/// Selects and aggregates a foundation-policy group (several seeds, every task in each run).
-fn fp_result(
+/// The reported step at each K of `ks` (a K without one is left out): under
+/// [`Selection::PerDynamics`] the step with the best seed-averaged all-task score at that K,
+/// under [`Selection::TrainDynamics`] the one step best on the mean over the training Ks (where
+/// that K evaluated it). Only steps every seed reached count; ties go to the earlier step.
+fn selected_steps(
     cells: &Cells,
     tasks: &[String],
     ks: &[f64],
     train: &[f64],
     selection: &Selection,
-) -> Result<(TaskScores, KScores)> {
-    let mut per_task = BTreeMap::new();
-    let mut all = BTreeMap::new();
+) -> Result<Vec<(KKey, u64)>> {
     let avg = |s: u64, k: KKey| -> Result<f64> { mean(&seed_task_means(cells, s, k, tasks)?) };
-    // One step for every K under TrainDynamics.
     let train_step = if *selection == Selection::TrainDynamics {
-        let sets: Vec<BTreeSet<u64>> = train
-            .iter()
-            .map(|&k| common_steps(cells, KKey(k), tasks).into_iter().collect())
-            .collect();
-        let steps: Vec<u64> = match sets.split_first() {
-            Some((first, rest)) => first
-                .iter()
-                .filter(|s| rest.iter().all(|r| r.contains(s)))
-                .copied()
-                .collect(),
-            None => Vec::new(),
-        };
+        let mut common: Option<BTreeSet<u64>> = None;
+        for &k in train {
+            let at_k: BTreeSet<u64> = common_steps(cells, KKey(k), tasks).into_iter().collect();
+            common = Some(match common {
+                None => at_k,
+                Some(c) => c.intersection(&at_k).copied().collect(),
+            });
+        }
+        let steps: Vec<u64> = common.unwrap_or_default().into_iter().collect();
         argmax_step(&steps, |s| {
             let v = train
                 .iter()
@@ -231,6 +228,7 @@ fn fp_result(
     } else {
         None
     };
+    let mut out = Vec::new();
     for &k in ks {
         let k = KKey(k);
         let steps = common_steps(cells, k, tasks);
@@ -238,7 +236,24 @@ fn fp_result(
             Selection::PerDynamics => argmax_step(&steps, |s| avg(s, k))?,
             Selection::TrainDynamics => train_step.filter(|s| steps.contains(s)),
         };
-        let Some(step) = step else { continue };
+        if let Some(step) = step {
+            out.push((k, step));
+        }
+    }
+    Ok(out)
+}
+
+/// Selects and aggregates a foundation-policy group (several seeds, every task in each run).
+fn fp_result(
+    cells: &Cells,
+    tasks: &[String],
+    ks: &[f64],
+    train: &[f64],
+    selection: &Selection,
+) -> Result<(TaskScores, KScores)> {
+    let mut per_task = BTreeMap::new();
+    let mut all = BTreeMap::new();
+    for (k, step) in selected_steps(cells, tasks, ks, train, selection)? {
         all.insert(
             k,
             Score {
@@ -263,7 +278,7 @@ fn fp_result(
     Ok((per_task, all))
 }
 
-/// Selects and aggregates TD3-GRU (one group of seeds per task).
+/// Selects and aggregates TD3-GRU (one group of seeds per task, each selected on its task).
 fn td3_result(
     by_task: &BTreeMap<String, Cells>,
     tasks: &[String],
@@ -273,50 +288,16 @@ fn td3_result(
 ) -> Result<(TaskScores, KScores)> {
     let mut per_task = BTreeMap::new();
     let mut all = BTreeMap::new();
-    // (task, K) → (step, per-seed values by seed)
     let mut chosen: BTreeMap<(String, KKey), (u64, BTreeMap<u64, f64>)> = BTreeMap::new();
     for t in tasks {
         let Some(cells) = by_task.get(t) else {
             continue;
         };
-        let one = [t.clone()];
-        let seed_vals = |s: u64, k: KKey| -> BTreeMap<u64, f64> {
-            cells
+        for (k, step) in selected_steps(cells, std::slice::from_ref(t), ks, train, selection)? {
+            let vals: BTreeMap<u64, f64> = cells
                 .iter()
-                .filter_map(|(seed, per)| per.get(&(s, k, t.clone())).map(|v| (*seed, *v)))
-                .collect()
-        };
-        let avg = |s: u64, k: KKey| -> Result<f64> {
-            mean(&seed_vals(s, k).into_values().collect::<Vec<_>>())
-        };
-        let train_step = if *selection == Selection::TrainDynamics {
-            let steps: Vec<u64> = common_steps(cells, KKey(train[0]), &one)
-                .into_iter()
-                .filter(|s| {
-                    train
-                        .iter()
-                        .all(|&k| common_steps(cells, KKey(k), &one).contains(s))
-                })
+                .filter_map(|(seed, per)| per.get(&(step, k, t.clone())).map(|v| (*seed, *v)))
                 .collect();
-            argmax_step(&steps, |s| {
-                let v = train
-                    .iter()
-                    .map(|&k| avg(s, KKey(k)))
-                    .collect::<Result<Vec<_>>>()?;
-                mean(&v)
-            })?
-        } else {
-            None
-        };
-        for &k in ks {
-            let k = KKey(k);
-            let steps = common_steps(cells, k, &one);
-            let step = match selection {
-                Selection::PerDynamics => argmax_step(&steps, |s| avg(s, k))?,
-                Selection::TrainDynamics => train_step.filter(|s| steps.contains(s)),
-            };
-            let Some(step) = step else { continue };
-            let vals = seed_vals(step, k);
             per_task.insert(
                 (k, t.clone()),
                 Score {

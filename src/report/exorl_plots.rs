@@ -7,9 +7,23 @@
 //!   score averaged across seeds (± std).
 
 use super::curves::{Axes, CurveOptions, CurvesInfo, Panel, Series, render};
-use super::exorl::{ExorlReport, KKey, k_role};
+use super::exorl::{DomainResult, ExorlReport, KKey, MethodResult, k_role};
 use crate::Result;
 use std::path::Path;
+
+/// One line per method of a domain, its points from `points`.
+fn method_series(
+    d: &DomainResult,
+    points: impl Fn(&MethodResult) -> Vec<(f64, f64, f64)>,
+) -> Vec<Series> {
+    d.methods
+        .iter()
+        .map(|m| Series {
+            label: m.display.clone(),
+            points: points(m),
+        })
+        .collect()
+}
 
 fn order(report: &ExorlReport) -> Vec<String> {
     report.methods.iter().map(|m| m.1.clone()).collect()
@@ -29,18 +43,12 @@ pub fn plot_dynamics(
         .iter()
         .map(|d| Panel {
             caption: d.domain.clone(),
-            series: d
-                .methods
-                .iter()
-                .map(|m| Series {
-                    label: m.display.clone(),
-                    points: m
-                        .all
-                        .iter()
-                        .map(|(k, s)| (k.0, s.value.mean, s.value.std))
-                        .collect(),
-                })
-                .collect(),
+            series: method_series(d, |m| {
+                m.all
+                    .iter()
+                    .map(|(k, s)| (k.0, s.value.mean, s.value.std))
+                    .collect()
+            }),
         })
         .collect();
     if report.methods.iter().any(|m| m.0 == "td3-gru") {
@@ -104,18 +112,12 @@ pub fn plot_all_task_curves(
                     d.domain,
                     k_role(k, &report.train_dynamics)
                 ),
-                series: d
-                    .methods
-                    .iter()
-                    .map(|m| Series {
-                        label: m.display.clone(),
-                        points: m
-                            .curves
-                            .get(&KKey(k))
-                            .map(|c| c.iter().map(|p| (p.0 as f64, p.1, p.2)).collect())
-                            .unwrap_or_default(),
-                    })
-                    .collect(),
+                series: method_series(d, |m| {
+                    m.curves
+                        .get(&KKey(k))
+                        .map(|c| c.iter().map(|p| (p.0 as f64, p.1, p.2)).collect())
+                        .unwrap_or_default()
+                }),
             });
         }
     }

@@ -163,6 +163,38 @@ fn with_method(base: &TrainConfig, m: Method, seed: u64) -> TrainConfig {
     c
 }
 
+/// The runs of one configured method and seed under `dir`: TD3-GRU one run per task, scored on
+/// it (`dir/<task>/seed<s>`); a foundation policy one run scored on every task
+/// (`dir/seed<s>`), with `fp_only` applied (what only foundation policies take).
+fn method_runs(
+    mut c: TrainConfig,
+    dir: &Path,
+    tasks: &[String],
+    fp_only: impl FnOnce(&mut TrainConfig),
+) -> Vec<GridRun> {
+    let seed = format!("seed{}", c.seed);
+    if c.agent == AgentKind::Td3 {
+        c.eval_tasks = Vec::new();
+        return tasks
+            .iter()
+            .map(|t| GridRun {
+                dir: dir.join(t).join(&seed),
+                config: TrainConfig {
+                    task: Some(t.clone()),
+                    ..c.clone()
+                },
+            })
+            .collect();
+    }
+    c.task = Some(tasks[0].clone());
+    c.eval_tasks = tasks.to_vec();
+    fp_only(&mut c);
+    vec![GridRun {
+        dir: dir.join(seed),
+        config: c,
+    }]
+}
+
 /// The 5× longer evaluation period of the point-mass maze (see the module docs).
 fn eval_every_for(domain: &str, base: u64) -> u64 {
     if domain == "point_mass_maze" {
@@ -285,25 +317,7 @@ impl DynamicsExperiment {
                     c.dataset = Some(dataset.clone());
                     c.eval_dynamics = ks.clone();
                     c.eval_every = eval_every_for(base, self.base.eval_every);
-                    let method_dir = out.join(d).join(m.name());
-                    if m.agent == AgentKind::Td3 {
-                        for t in &tasks {
-                            let mut c = c.clone();
-                            c.task = Some(t.clone());
-                            c.eval_tasks = Vec::new();
-                            runs.push(GridRun {
-                                dir: method_dir.join(t).join(format!("seed{seed}")),
-                                config: c,
-                            });
-                        }
-                    } else {
-                        c.task = Some(tasks[0].clone());
-                        c.eval_tasks = tasks.clone();
-                        runs.push(GridRun {
-                            dir: method_dir.join(format!("seed{seed}")),
-                            config: c,
-                        });
-                    }
+                    runs.extend(method_runs(c, &out.join(d).join(m.name()), &tasks, |_| {}));
                 }
             }
         }
@@ -425,6 +439,7 @@ impl EnvironmentExperiment {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        let eval_every = eval_every_for(base_domain(&self.test_domain)?, self.base.eval_every);
         let mut runs = Vec::new();
         for &m in &self.methods {
             for &seed in &self.seeds {
@@ -433,29 +448,12 @@ impl EnvironmentExperiment {
                 c.dynamics = self.dynamics;
                 c.dataset = Some(label_dir.clone());
                 c.eval_dynamics = vec![self.dynamics];
-                let base = base_domain(&self.test_domain)?;
-                c.eval_every = eval_every_for(base, self.base.eval_every);
-                let method_dir = out.join(&self.test_domain).join(m.name());
-                if m.agent == AgentKind::Td3 {
-                    for t in &tasks {
-                        let mut c = c.clone();
-                        c.task = Some(t.clone());
-                        c.eval_tasks = Vec::new();
-                        runs.push(GridRun {
-                            dir: method_dir.join(t).join(format!("seed{seed}")),
-                            config: c,
-                        });
-                    }
-                } else {
-                    c.task = Some(tasks[0].clone());
-                    c.eval_tasks = tasks.clone();
+                c.eval_every = eval_every;
+                let dir = out.join(&self.test_domain).join(m.name());
+                runs.extend(method_runs(c, &dir, &tasks, |c| {
                     c.pad_to = Some(pad);
                     c.train_domains = train_domains.clone();
-                    runs.push(GridRun {
-                        dir: method_dir.join(format!("seed{seed}")),
-                        config: c,
-                    });
-                }
+                }));
             }
         }
         Ok(runs)

@@ -111,10 +111,7 @@ pub fn evaluate_cells<B: AutodiffBackend, A: Agent<B>>(
     if cells.is_empty() {
         return Ok(Vec::new());
     }
-    let device = agent.device().clone();
-    let mut zs = Vec::with_capacity(cells.len());
-    let mut envs = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
-    let mut seeds = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
+    let mut labelled = Vec::with_capacity(cells.len());
     for (task, k) in cells {
         let options = cfg.env_options().with_dynamics(*k).with_task(task);
         let labeller = envs::make(&cfg.env, &options)?;
@@ -139,28 +136,9 @@ pub fn evaluate_cells<B: AutodiffBackend, A: Agent<B>>(
                 Ok(r as f32)
             },
         )?;
-        if let Some(z) = labels_z(agent, codec, labels, &device)? {
-            zs.push(z.repeat_dim(0, cfg.eval_rollouts));
-        }
-        for i in 0..cfg.eval_rollouts {
-            envs.push(envs::make(&cfg.env, &options)?);
-            seeds.push(Some(rollout_seed(cfg, eval_index, i)));
-        }
+        labelled.push((labels, options));
     }
-    let z = (!zs.is_empty()).then(|| Tensor::cat(zs, 0));
-    let returns = rollout(
-        &agent.policy(),
-        codec,
-        &mut envs,
-        &seeds,
-        z,
-        memory_mode(cfg),
-        &device,
-    )?;
-    Ok(returns
-        .chunks(cfg.eval_rollouts)
-        .map(<[f64]>::to_vec)
-        .collect())
+    score_cells(agent, cfg, codec, labelled, eval_index)
 }
 
 /// What a finished run reports.
@@ -365,8 +343,18 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
     eval_index: u64,
 ) -> Result<Vec<f64>> {
     let labels = labelled_goals(ds, codec, cfg.z_labels, cfg.seed ^ (0xE7A1 + eval_index))?;
-    score(agent, cfg, codec, labels, &cfg.env_options(), eval_index)
+    let mut cells = score_cells(
+        agent,
+        cfg,
+        codec,
+        vec![(labels, cfg.env_options())],
+        eval_index,
+    )?;
+    Ok(cells.pop().unwrap_or_default())
 }
+
+/// Reward-labelled goals: `[n, n_g]` row-major and `[n]`.
+type Labels = (Vec<f32>, Vec<f32>);
 
 /// The agent's z (`[1, d]`; `None` for single-task agents) from reward-labelled goals
 /// (`[n, n_g]` row-major, `[n]`).
@@ -394,25 +382,35 @@ fn memory_mode(cfg: &TrainConfig) -> MemoryMode {
     }
 }
 
-/// z from reward-labelled goals, then `cfg.eval_rollouts` zero-shot rollouts in environments
-/// built with `options`, in the memory mode `cfg.eval_memory`; the rollouts' returns.
-fn score<B: AutodiffBackend, A: Agent<B>>(
+/// Per cell, z from its reward-labelled goals and `cfg.eval_rollouts` zero-shot rollouts in
+/// environments built with its options (reset seeds [`rollout_seed`]), in the memory mode
+/// `cfg.eval_memory`; every cell's rollouts are stepped in one batch. Each cell's returns, in
+/// order.
+fn score_cells<B: AutodiffBackend, A: Agent<B>>(
     agent: &A,
     cfg: &TrainConfig,
     codec: &IoCodec,
-    labels: (Vec<f32>, Vec<f32>),
-    options: &EnvOptions,
+    cells: Vec<(Labels, EnvOptions)>,
     eval_index: u64,
-) -> Result<Vec<f64>> {
+) -> Result<Vec<Vec<f64>>> {
+    if cells.is_empty() {
+        return Ok(Vec::new());
+    }
     let device = agent.device().clone();
-    let z = labels_z(agent, codec, labels, &device)?;
-    let mut envs = (0..cfg.eval_rollouts)
-        .map(|_| envs::make(&cfg.env, options))
-        .collect::<Result<Vec<_>>>()?;
-    let seeds: Vec<Option<u64>> = (0..cfg.eval_rollouts)
-        .map(|i| Some(rollout_seed(cfg, eval_index, i)))
-        .collect();
-    rollout(
+    let mut zs = Vec::with_capacity(cells.len());
+    let mut envs = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
+    let mut seeds = Vec::with_capacity(cells.len() * cfg.eval_rollouts);
+    for (labels, options) in cells {
+        if let Some(z) = labels_z(agent, codec, labels, &device)? {
+            zs.push(z.repeat_dim(0, cfg.eval_rollouts));
+        }
+        for i in 0..cfg.eval_rollouts {
+            envs.push(envs::make(&cfg.env, &options)?);
+            seeds.push(Some(rollout_seed(cfg, eval_index, i)));
+        }
+    }
+    let z = (!zs.is_empty()).then(|| Tensor::cat(zs, 0));
+    let returns = rollout(
         &agent.policy(),
         codec,
         &mut envs,
@@ -420,7 +418,11 @@ fn score<B: AutodiffBackend, A: Agent<B>>(
         z,
         memory_mode(cfg),
         &device,
-    )
+    )?;
+    Ok(returns
+        .chunks(cfg.eval_rollouts)
+        .map(<[f64]>::to_vec)
+        .collect())
 }
 
 /// Runs training into `dir` on `device` from step 0 (files of an earlier run in `dir` are
@@ -621,8 +623,8 @@ fn env_and_dataset(cfg: &TrainConfig, dir: &Path) -> Result<(Box<dyn ContextualE
     };
     let mut env = envs::make(&cfg.env, &unpadded)?;
     let ds = prepare_dataset(cfg, env.as_mut(), dir)?;
-    if cfg.pad_to.is_some() {
-        env = envs::make(&cfg.env, &cfg.env_options())?;
+    if let Some([obs, action]) = cfg.pad_to {
+        env = Box::new(envs::padded::PaddedEnv::new(env, obs, action)?);
     }
     Ok((env, ds))
 }
