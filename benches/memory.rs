@@ -21,6 +21,9 @@
 //!   minutes per sample on a 2-core machine); `sample_size` 10, 5 s per measurement.
 //! - CUDA (`--features cuda`, device 0): the paper's `N = 512, L ∈ {32, 64}, D = 512`. Each model
 //!   runs 3 untimed iterations first (JIT compilation and autotuning take tens of seconds).
+//!   Three CUDA variants (`FPMEM_BENCH_CUDA`): `cuda` (no op fusion, fused GRU kernels),
+//!   `cuda-generic` (no op fusion, generic GRU loop), `cuda-fusion` (Burn's stock `Cuda`).
+//!   `FPMEM_BENCH_KINDS=gru,s4d` restricts the models.
 //!
 //! Side-by-side: `benches/torch_reference/memory.py` measures PyTorch (cuDNN `nn.GRU`) at the
 //! same shapes.
@@ -89,6 +92,19 @@ fn forward_backward<B: AutodiffBackend>(m: &AnyMemory<B>, x: &Tensor<B, 3>, devi
     B::sync(device).expect("sync");
 }
 
+/// The model kinds to run: `FPMEM_BENCH_KINDS` (e.g. `gru,s4d`), default all. (Criterion's
+/// filter selects what is timed, but every model's untimed first iterations — JIT compilation
+/// on a GPU — would still run.)
+fn kinds() -> Vec<MemoryKind> {
+    match std::env::var("FPMEM_BENCH_KINDS") {
+        Ok(list) => MemoryKind::ALL
+            .into_iter()
+            .filter(|k| list.split(',').any(|w| w.trim() == k.to_string()))
+            .collect(),
+        Err(_) => MemoryKind::ALL.to_vec(),
+    }
+}
+
 fn bench_backend<B: AutodiffBackend>(
     c: &mut Criterion,
     backend: &str,
@@ -107,7 +123,7 @@ fn bench_backend<B: AutodiffBackend>(
             .warm_up_time(timing.warm_up)
             .measurement_time(timing.measurement)
             .throughput(Throughput::Elements((s.batch * s.len) as u64));
-        for kind in MemoryKind::ALL {
+        for kind in kinds() {
             let model: AnyMemory<B> = config(kind, s.width).init(device).expect("config");
             let inner = model.valid();
             let x_ad = Tensor::<B, 3>::random(
@@ -158,10 +174,16 @@ fn bench_ndarray(c: &mut Criterion) {
 #[cfg(not(feature = "ndarray"))]
 fn bench_ndarray(_c: &mut Criterion) {}
 
+/// CUDA, three variants (`FPMEM_BENCH_CUDA`, default all three, comma-separated):
+/// `cuda` — Burn's CubeCL backend without op fusion, GRU through fpmem's fused kernels
+/// (`fpmem --backend cuda`); `cuda-generic` — the same backend with the generic GRU loop;
+/// `cuda-fusion` — Burn's stock `Cuda` backend (op fusion, generic GRU loop).
 #[cfg(feature = "cuda")]
 fn bench_cuda(c: &mut Criterion) {
     use burn::backend::cuda::CudaDevice;
     use burn::backend::{Autodiff, Cuda};
+    use fpmem::cli::backend::CudaBackend;
+    use fpmem::memory::gru_fused;
     let device = CudaDevice::new(0);
     let shapes: Vec<Shape> = [32, 64]
         .into_iter()
@@ -171,18 +193,39 @@ fn bench_cuda(c: &mut Criterion) {
             width: 512,
         })
         .collect();
-    bench_backend::<Autodiff<Cuda>>(
-        c,
-        "cuda",
-        &device,
-        &shapes,
-        &Timing {
-            sample_size: 10,
-            warm_up: Duration::from_secs(3),
-            measurement: Duration::from_secs(10),
-            untimed: 3,
-        },
-    );
+    let timing = Timing {
+        sample_size: 10,
+        warm_up: Duration::from_secs(3),
+        measurement: Duration::from_secs(10),
+        untimed: 3,
+    };
+    let variants = std::env::var("FPMEM_BENCH_CUDA")
+        .unwrap_or_else(|_| "cuda,cuda-generic,cuda-fusion".into());
+    for variant in variants.split(',').map(str::trim) {
+        match variant {
+            "cuda" => {
+                gru_fused::set_enabled(true);
+                bench_backend::<Autodiff<CudaBackend>>(c, "cuda", &device, &shapes, &timing);
+            }
+            "cuda-generic" => {
+                gru_fused::set_enabled(false);
+                bench_backend::<Autodiff<CudaBackend>>(
+                    c,
+                    "cuda-generic",
+                    &device,
+                    &shapes,
+                    &timing,
+                );
+                gru_fused::set_enabled(true);
+            }
+            "cuda-fusion" => {
+                bench_backend::<Autodiff<Cuda>>(c, "cuda-fusion", &device, &shapes, &timing);
+            }
+            other => eprintln!(
+                "FPMEM_BENCH_CUDA: unknown variant {other:?} (cuda, cuda-generic, cuda-fusion)"
+            ),
+        }
+    }
 }
 
 #[cfg(not(feature = "cuda"))]

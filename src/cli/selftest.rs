@@ -22,10 +22,7 @@ pub struct SelftestArgs {
 
 /// Runs the self-test; exits non-zero if a check fails.
 pub fn run(args: SelftestArgs) -> CliResult {
-    let tol = args.tol.unwrap_or(match args.backend {
-        BackendKind::Ndarray => 1e-5,
-        BackendKind::Cuda => 1e-4,
-    });
+    let tol = args.tol.unwrap_or(args.backend.tolerance());
     let t = Instant::now();
     println!(
         "{:<34} {:<12} {:>12} {:>10}  result",

@@ -14,17 +14,19 @@
 //! | `state_shapes` | state tensor shapes = `state_shapes(N, steps)` after init, steps and sequences |
 //! | `bad_input` | wrong width / batch / rank / state kind give `Error::Shape` / `Error::BadInput` |
 //! | `gradients` | every trainable parameter and the input get a finite, non-zero gradient |
+//! | `fused_vs_generic/{outputs,state,gradients}` | on backends with the fused GRU kernels ([`super::gru_fused`]): outputs, final state and every gradient (input, initial state, parameters) equal the generic implementation's |
 //!
 //! Outputs are compared as `max |a − b|` against the tolerance. Non-gradient checks run on
 //! the backend given (use the inner backend of an autodiff backend; dropout is off in
 //! [`tiny_cases`]).
 
+use super::gru_fused;
 use super::{
-    AnyMemory, FrameStackConfig, GruMemoryConfig, MemoryConfig, MemoryModel, MemoryState,
+    AnyMemory, FrameStackConfig, GruMemoryConfig, GruState, MemoryConfig, MemoryModel, MemoryState,
     NoMemoryConfig, S4dMemoryConfig, TransformerMemoryConfig,
 };
 use crate::{Error, Result};
-use burn::module::{AutodiffModule, ModuleVisitor, Param};
+use burn::module::{AutodiffModule, Module, ModuleVisitor, Param};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, ElementConversion, Int, Tensor, TensorData};
 use std::fmt;
@@ -672,6 +674,129 @@ pub fn check_gradients<B: AutodiffBackend, M: MemoryModel<B>>(
     ))
 }
 
+/// Visitor collecting the gradient of every trainable float parameter, flattened.
+struct GradValues<'a, B: AutodiffBackend> {
+    grads: &'a B::Gradients,
+    found: Vec<Option<Tensor<B::InnerBackend, 1>>>,
+}
+
+impl<B: AutodiffBackend> ModuleVisitor<B> for GradValues<'_, B> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        let value = param.val();
+        if value.is_require_grad() {
+            self.found
+                .push(value.grad(self.grads).map(|g| g.flatten(0, D - 1)));
+        }
+    }
+}
+
+/// One GRU pass for [`check_fused_gru`]: (`y`, final state, gradients of `x`, `h0` and every
+/// parameter of `Σ y ⊙ w + Σ h_L`).
+type GruPass<B> = (Tensor<B, 3>, Tensor<B, 3>, Vec<Option<Tensor<B, 1>>>);
+
+fn gru_pass<B: AutodiffBackend>(
+    model: &super::GruMemory<B>,
+    x: &Tensor<B, 3>,
+    h0: &Tensor<B, 3>,
+    w: &Tensor<B, 3>,
+) -> Result<GruPass<B::InnerBackend>> {
+    let x = x.clone().detach().require_grad();
+    let h0 = h0.clone().detach().require_grad();
+    let (y, state) = model.forward_sequence(x.clone(), GruState { hidden: h0.clone() })?;
+    let grads = ((y.clone() * w.clone()).sum() + state.hidden.clone().sum()).backward();
+    let mut probe = GradValues::<B> {
+        grads: &grads,
+        found: vec![
+            x.grad(&grads).map(|g| g.flatten(0, 2)),
+            h0.grad(&grads).map(|g| g.flatten(0, 2)),
+        ],
+    };
+    model.visit(&mut probe);
+    Ok((y.inner(), state.hidden.inner(), probe.found))
+}
+
+/// The fused GRU kernels against the generic GRU on backend `B` (no reports on a backend
+/// without them): outputs, final state and the gradients of the input, the initial state and
+/// every parameter (each relative to max(1, its largest value)), for a 1-layer and a 2-layer
+/// GRU from a random initial state. Switches the
+/// process-wide [`gru_fused::set_enabled`] and restores it.
+///
+/// # Errors
+/// Propagates an error of the model.
+pub fn check_fused_gru<B: AutodiffBackend>(
+    device: &B::Device,
+    tol: f32,
+) -> Result<Vec<CheckReport>> {
+    if !gru_fused::available::<B>() {
+        return Ok(Vec::new());
+    }
+    let was = gru_fused::enabled();
+    let cases = [
+        ("gru-fused/1x6", 1, 4, 6, 3, 5),
+        ("gru-fused/2x40", 2, 8, 40, 17, 12),
+    ];
+    let mut out = Vec::new();
+    for (name, layers, d, h, n, l) in cases {
+        let model = GruMemoryConfig::new()
+            .with_d_input(d)
+            .with_d_hidden(h)
+            .with_n_layers(layers)
+            .init::<B>(device)?;
+        let x = randn::<B, 3>([n, l, d], device);
+        let h0 = randn::<B, 3>([layers, n, h], device);
+        let w = randn::<B, 3>([n, l, h], device);
+        gru_fused::set_enabled(true);
+        let fused = gru_pass(&model, &x, &h0, &w);
+        gru_fused::set_enabled(false);
+        let generic = gru_pass(&model, &x, &h0, &w);
+        gru_fused::set_enabled(was);
+        let ((y_f, s_f, g_f), (y_g, s_g, g_g)) = (fused?, generic?);
+        out.push(CheckReport::diff(
+            "fused_vs_generic/outputs",
+            name,
+            max_abs_diff(y_f, y_g),
+            tol,
+            format!("y [{n}, {l}, {h}]"),
+        ));
+        out.push(CheckReport::diff(
+            "fused_vs_generic/state",
+            name,
+            max_abs_diff(s_f, s_g),
+            tol,
+            format!("h_L [{layers}, {n}, {h}]"),
+        ));
+        // Gradients sum over N·L terms, so each tensor's difference is taken relative to
+        // max(1, its largest generic value).
+        let mut worst = 0.0f32;
+        let mut missing = 0;
+        let count = g_g.len();
+        for (a, b) in g_f.into_iter().zip(g_g) {
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
+                    worst = worst.max(max_abs_diff(a, b) / scale);
+                }
+                _ => missing += 1,
+            }
+        }
+        let mut report = CheckReport::diff(
+            "fused_vs_generic/gradients",
+            name,
+            if missing > 0 { f32::INFINITY } else { worst },
+            tol,
+            format!(
+                "input, initial state and {} parameters, each ÷ max(1, max |grad|)",
+                count - 2
+            ),
+        );
+        if missing > 0 {
+            report.detail = format!("{missing} of {count} gradients missing");
+        }
+        out.push(report);
+    }
+    Ok(out)
+}
+
 /// Runs every non-gradient check on `model` (backend `B`, e.g. an autodiff backend's inner
 /// backend).
 ///
@@ -718,7 +843,8 @@ pub fn run_all_with<B: AutodiffBackend>(
 ) -> Result<Vec<CheckReport>> {
     B::seed(device, 0);
     let shape = CheckShape::TINY;
-    let mut out = Vec::new();
+    let mut out = check_fused_gru::<B>(device, tol)?;
+    out.iter().for_each(&mut *on_report);
     for case in tiny_cases() {
         let model = case.config.init::<B>(device)?;
         let forward =

@@ -11,7 +11,9 @@
 //!
 //! Layer `k + 1` reads the outputs of layer `k`; the model output is the top layer's hidden
 //! state at every step. The input-side products `W_i· x + b_i·` of a whole sequence are one
-//! batched matmul per layer; only the hidden-side recurrence loops over time.
+//! batched matmul per layer; only the hidden-side recurrence loops over time. On the CubeCL
+//! backends without op fusion that loop runs as fused kernels ([`super::gru_fused`]); this
+//! file's loop is the generic implementation and their reference.
 
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_state_shape,
@@ -137,6 +139,14 @@ impl<B: Backend> GruLayer<B> {
         let gi = self
             .input_projection(x.swap_dims(0, 1).reshape([l * n, d]))
             .reshape([l, n, 3 * hd]);
+        let inputs = (gi, h0, self.w_hh.val(), self.b_hh.val());
+        let (gi, h0) = match super::gru_fused::try_recurrence(inputs) {
+            Ok(out) => {
+                let last = out.clone().narrow(0, l - 1, 1).reshape([n, hd]);
+                return (out.swap_dims(0, 1), last);
+            }
+            Err((gi, h0, _, _)) => (gi, h0),
+        };
         let mut h = h0;
         let mut outs = Vec::with_capacity(l);
         for gi_t in split_time(gi) {

@@ -34,6 +34,9 @@ pub mod any;
 pub mod conformance;
 pub mod frame_stack;
 pub mod gru;
+pub mod gru_fused;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod gru_kernel;
 pub mod identity;
 pub mod s4d;
 pub mod transformer;

@@ -1,0 +1,379 @@
+//! The fused GRU recurrence: the hidden-side loop of one GRU layer as two launches per time
+//! step (one matmul `h_{t−1} W_hh`, one element-wise gate kernel of [`super::gru_kernel`]) in
+//! the forward pass and two per step in the backward pass, instead of the dozen small ops per
+//! step (and their autodiff nodes) of the generic implementation in [`super::gru`].
+//!
+//! It runs on Burn's CubeCL backends without op fusion (`CubeBackend<R, f32, …>`, with and
+//! without `Autodiff`): `fpmem --backend cuda` and, in builds with the `wgpu` feature,
+//! `--backend wgpu`. Every other backend, and these ones after [`set_enabled`]`(false)` or with
+//! `FPMEM_GRU_KERNEL=generic` in the environment, runs the generic implementation, which stays
+//! the reference the tests compare against (`tests/gru_kernel.rs`, `fpmem selftest`).
+//!
+//! The backward pass is written out by hand (see [`super::gru_kernel::gru_step_backward`]):
+//! per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the weight gradient
+//! `dW_hh = Σ_t h_{t−1}ᵀ dgh_t` is one matmul over all `L · N` rows after the loop and
+//! `db_hh = Σ_t Σ_n dgh_t`.
+//!
+//! Decision (the spec leaves kernel design open): the matmuls stay Burn's (CubeCL's autotuned
+//! matmul, which may pick TF32 tensor-core kernels for f32 inputs on CUDA); only the
+//! element-wise work is custom. A persistent kernel that keeps `W_hh` on chip across steps is
+//! the next step of the CUDA-speed work.
+
+use std::any::Any;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+use burn::tensor::Tensor;
+use burn::tensor::backend::Backend;
+
+/// Inputs of one layer's recurrence: `gi: [L, N, 3H]` (time-major `x W_ih + b_ih`),
+/// `h0: [N, H]`, `w_hh: [H, 3H]`, `b_hh: [3H]`.
+pub(crate) type Inputs<B> = (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 2>, Tensor<B, 1>);
+
+const UNSET: u8 = 0;
+const ON: u8 = 1;
+const OFF: u8 = 2;
+static SWITCH: AtomicU8 = AtomicU8::new(UNSET);
+static ENV: OnceLock<bool> = OnceLock::new();
+
+/// Turns the fused GRU kernels on or off for the whole process (default: on, unless the
+/// environment has `FPMEM_GRU_KERNEL=generic`). Off, every backend runs the generic GRU.
+pub fn set_enabled(enabled: bool) {
+    SWITCH.store(if enabled { ON } else { OFF }, Ordering::Relaxed);
+}
+
+/// Whether the fused GRU kernels are used on the backends that have them.
+pub fn enabled() -> bool {
+    match SWITCH.load(Ordering::Relaxed) {
+        ON => true,
+        OFF => false,
+        _ => *ENV.get_or_init(|| {
+            std::env::var("FPMEM_GRU_KERNEL").map_or(true, |v| !v.eq_ignore_ascii_case("generic"))
+        }),
+    }
+}
+
+/// Whether backend `B` has the fused recurrence (independent of [`enabled`]).
+pub fn available<B: Backend>() -> bool {
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    {
+        imp::has::<B>()
+    }
+    #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+    {
+        false
+    }
+}
+
+/// Runs the recurrence of one layer with the fused kernels if `B` has them and they are
+/// enabled: `Ok(out: [L, N, H])` with `out[t] = h_t`; otherwise gives the inputs back.
+pub(crate) fn try_recurrence<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 3>, Inputs<B>> {
+    if !enabled() {
+        return Err(inputs);
+    }
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    {
+        imp::dispatch(inputs)
+    }
+    #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+    {
+        Err(inputs)
+    }
+}
+
+/// `a` as a `T` when `A` and `T` are the same type, else `a` back.
+#[allow(dead_code)]
+fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
+    let boxed: Box<dyn Any> = Box::new(a);
+    match boxed.downcast::<T>() {
+        Ok(t) => Ok(*t),
+        Err(back) => Err(*back
+            .downcast::<A>()
+            .unwrap_or_else(|_| unreachable!("a box holds the type it was made from"))),
+    }
+}
+
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod imp {
+    use super::super::gru_kernel::{gru_step_backward, gru_step_forward};
+    use super::{Inputs, cast};
+    use burn::backend::Autodiff;
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::{CheckpointStrategy, NoCheckpointing};
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::tensor::backend::Backend;
+    use burn::tensor::ops::FloatTensor;
+    use burn::tensor::{Tensor, TensorPrimitive};
+    use burn_cubecl::kernel::into_contiguous;
+    use burn_cubecl::tensor::CubeTensor;
+    use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
+    use cubecl::{CubeDim, calculate_cube_count_elemwise};
+    use std::any::TypeId;
+
+    #[cfg(feature = "cuda")]
+    type CudaRaw = CubeBackend<cubecl::cuda::CudaRuntime, f32, i32, u8>;
+    #[cfg(feature = "wgpu")]
+    type WgpuRaw = CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
+
+    pub(super) fn has<B: Backend>() -> bool {
+        let id = TypeId::of::<B>();
+        #[cfg(feature = "cuda")]
+        if id == TypeId::of::<CudaRaw>() || id == TypeId::of::<Autodiff<CudaRaw>>() {
+            return true;
+        }
+        #[cfg(feature = "wgpu")]
+        if id == TypeId::of::<WgpuRaw>() || id == TypeId::of::<Autodiff<WgpuRaw>>() {
+            return true;
+        }
+        let _ = id;
+        false
+    }
+
+    pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 3>, Inputs<B>> {
+        #[cfg(feature = "cuda")]
+        let inputs = match try_on::<B, CudaRaw>(inputs) {
+            Ok(out) => return Ok(out),
+            Err(inputs) => inputs,
+        };
+        #[cfg(feature = "wgpu")]
+        let inputs = match try_on::<B, WgpuRaw>(inputs) {
+            Ok(out) => return Ok(out),
+            Err(inputs) => inputs,
+        };
+        Err(inputs)
+    }
+
+    /// The recurrence when `B` is `Raw` or `Autodiff<Raw>`.
+    fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 3>, Inputs<B>> {
+        let inputs = match cast::<Inputs<B>, Inputs<Raw>>(inputs) {
+            Ok((gi, h0, w, b)) => {
+                let out = Raw::forward(prim(gi), prim(h0), prim(w), prim(b)).0;
+                return Ok(cast::<Tensor<Raw, 3>, Tensor<B, 3>>(wrap(out))
+                    .unwrap_or_else(|_| unreachable!("B is Raw")));
+            }
+            Err(inputs) => inputs,
+        };
+        match cast::<Inputs<B>, Inputs<Autodiff<Raw>>>(inputs) {
+            Ok((gi, h0, w, b)) => {
+                let out = autodiff_recurrence::<Raw, NoCheckpointing>(
+                    prim(gi),
+                    prim(h0),
+                    prim(w),
+                    prim(b),
+                );
+                Ok(cast::<Tensor<Autodiff<Raw>, 3>, Tensor<B, 3>>(wrap(out))
+                    .unwrap_or_else(|_| unreachable!("B is Autodiff<Raw>")))
+            }
+            Err(inputs) => Err(inputs),
+        }
+    }
+
+    fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> FloatTensor<B> {
+        t.into_primitive().tensor()
+    }
+
+    fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
+        Tensor::from_primitive(TensorPrimitive::Float(p))
+    }
+
+    /// The two passes on one CubeCL backend.
+    pub(super) trait Fused: Backend {
+        /// → (`out: [L, N, H]`, `saved: [L, N, 4H]`).
+        fn forward(
+            gi: FloatTensor<Self>,
+            h0: FloatTensor<Self>,
+            w_hh: FloatTensor<Self>,
+            b_hh: FloatTensor<Self>,
+        ) -> (FloatTensor<Self>, FloatTensor<Self>);
+
+        /// `dout: [L, N, H]` → (`dgi: [L, N, 3H]`, `dh0: [N, H]`, `dw_hh: [H, 3H]`,
+        /// `db_hh: [3H]`).
+        fn backward(state: State<Self>, dout: FloatTensor<Self>) -> Grads<Self>;
+    }
+
+    /// What the backward pass keeps: `h0`, `w_hh`, `out`, `saved`.
+    pub(super) type State<B> = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+    );
+    pub(super) type Grads<B> = State<B>;
+
+    fn launch_dims<R: CubeRuntime>(
+        client: &cubecl::client::ComputeClient<R>,
+        n: usize,
+    ) -> (cubecl::CubeCount, CubeDim) {
+        let dim = CubeDim::new(client, n);
+        (calculate_cube_count_elemwise(client, n, dim), dim)
+    }
+
+    fn contiguous<
+        R: CubeRuntime,
+        F: FloatElement,
+        I: IntElement,
+        BT: BoolElement,
+        const D: usize,
+    >(
+        t: Tensor<CubeBackend<R, F, I, BT>, D>,
+    ) -> CubeTensor<R> {
+        into_contiguous(prim(t))
+    }
+
+    impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
+        for CubeBackend<R, F, I, BT>
+    {
+        fn forward(
+            gi: CubeTensor<R>,
+            h0: CubeTensor<R>,
+            w_hh: CubeTensor<R>,
+            b_hh: CubeTensor<R>,
+        ) -> (CubeTensor<R>, CubeTensor<R>) {
+            let gi: Tensor<Self, 3> = wrap(into_contiguous(gi));
+            let h0: Tensor<Self, 2> = wrap(into_contiguous(h0));
+            let w_hh: Tensor<Self, 2> = wrap(w_hh);
+            let b_hh = into_contiguous(b_hh);
+            let [l, n, g3] = gi.dims();
+            let h = g3 / 3;
+            let device = gi.device();
+            let out = Tensor::<Self, 3>::empty([l, n, h], &device);
+            let saved = Tensor::<Self, 3>::empty([l, n, 4 * h], &device);
+            let gi = prim(gi);
+            let out_p: CubeTensor<R> = prim(out);
+            let saved_p: CubeTensor<R> = prim(saved);
+            let h0_p: CubeTensor<R> = prim(h0.clone());
+            let client = out_p.client.clone();
+            let (count, dim) = launch_dims(&client, n * h);
+            let out_t: Tensor<Self, 3> = wrap(out_p.clone());
+            for t in 0..l {
+                let h_prev = if t == 0 {
+                    h0.clone()
+                } else {
+                    out_t.clone().narrow(0, t - 1, 1).reshape([n, h])
+                };
+                let gh = contiguous(h_prev.matmul(w_hh.clone()));
+                gru_step_forward::launch::<F, R>(
+                    &client,
+                    count.clone(),
+                    dim,
+                    gi.clone().into_tensor_arg(),
+                    gh.into_tensor_arg(),
+                    b_hh.clone().into_tensor_arg(),
+                    h0_p.clone().into_tensor_arg(),
+                    out_p.clone().into_tensor_arg(),
+                    saved_p.clone().into_tensor_arg(),
+                    t,
+                    n,
+                    h,
+                );
+            }
+            (out_p, saved_p)
+        }
+
+        fn backward(state: State<Self>, dout: CubeTensor<R>) -> Grads<Self> {
+            let (h0, w_hh, out, saved) = state;
+            let dout = into_contiguous(dout);
+            let h0 = into_contiguous(h0);
+            let out_view: Tensor<Self, 3> = wrap(out.clone());
+            let [l, n, h] = out_view.dims();
+            let device = out_view.device();
+            let w_t: Tensor<Self, 2> = wrap::<Self, 2>(w_hh).transpose();
+            let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
+            let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
+            let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
+            let client = out.client.clone();
+            let (count, dim) = launch_dims(&client, n * h);
+            let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());
+            let mut m: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
+            for t in (0..l).rev() {
+                gru_step_backward::launch::<F, R>(
+                    &client,
+                    count.clone(),
+                    dim,
+                    dout.clone().into_tensor_arg(),
+                    m.into_tensor_arg(),
+                    saved.clone().into_tensor_arg(),
+                    h0.clone().into_tensor_arg(),
+                    out.clone().into_tensor_arg(),
+                    carry.clone().into_tensor_arg(),
+                    dgi_p.clone().into_tensor_arg(),
+                    dgh_p.clone().into_tensor_arg(),
+                    t,
+                    n,
+                    h,
+                );
+                let dgh_step = dgh_t.clone().narrow(0, t, 1).reshape([n, 3 * h]);
+                m = contiguous(dgh_step.matmul(w_t.clone()));
+            }
+            // After the loop `m = dgh_0 W_hhᵀ` and `carry = dh_0 ⊙ z_0`.
+            let dh0 = wrap::<Self, 2>(m) + wrap::<Self, 2>(carry);
+            let h0_t: Tensor<Self, 2> = wrap(h0);
+            let out_t: Tensor<Self, 3> = wrap(out);
+            let h_prev = if l > 1 {
+                Tensor::cat(vec![h0_t.unsqueeze_dim(0), out_t.narrow(0, 0, l - 1)], 0)
+            } else {
+                h0_t.unsqueeze_dim(0)
+            };
+            let dgh_rows = dgh_t.reshape([l * n, 3 * h]);
+            let dw = h_prev
+                .reshape([l * n, h])
+                .transpose()
+                .matmul(dgh_rows.clone());
+            let db = dgh_rows.sum_dim(0).reshape([3 * h]);
+            (dgi_p, prim(dh0), prim(dw), prim(db))
+        }
+    }
+
+    #[derive(Debug)]
+    struct GruBackward;
+
+    impl<B: Fused> Backward<B, 4> for GruBackward {
+        type State = State<B>;
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 4>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let [n_gi, n_h0, n_w, n_b] = ops.parents;
+            let dout = grads.consume::<B>(&ops.node);
+            let (dgi, dh0, dw, db) = B::backward(ops.state, dout);
+            for (node, grad) in [(n_gi, dgi), (n_h0, dh0), (n_w, dw), (n_b, db)] {
+                if let Some(node) = node {
+                    grads.register::<B>(node.id, grad);
+                }
+            }
+        }
+    }
+
+    fn autodiff_recurrence<B: Fused, C: CheckpointStrategy>(
+        gi: FloatTensor<Autodiff<B, C>>,
+        h0: FloatTensor<Autodiff<B, C>>,
+        w: FloatTensor<Autodiff<B, C>>,
+        b: FloatTensor<Autodiff<B, C>>,
+    ) -> FloatTensor<Autodiff<B, C>> {
+        let nodes = [
+            gi.node.clone(),
+            h0.node.clone(),
+            w.node.clone(),
+            b.node.clone(),
+        ];
+        match GruBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (out, saved) = B::forward(
+                    gi.primitive,
+                    h0.primitive.clone(),
+                    w.primitive.clone(),
+                    b.primitive,
+                );
+                prep.finish((h0.primitive, w.primitive, out.clone(), saved), out)
+            }
+            OpsKind::UnTracked(prep) => {
+                let (out, _) = B::forward(gi.primitive, h0.primitive, w.primitive, b.primitive);
+                prep.finish(out)
+            }
+        }
+    }
+}
