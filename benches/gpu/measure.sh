@@ -29,6 +29,9 @@ step machine
   nproc; } > "$OUT/machine.txt" 2>&1
 
 PARTS=${PARTS:-"selftest torch criterion update"}
+# UPDATE_BACKENDS (default cuda: no op fusion, fused GRU kernels; cuda-fusion = Burn's stock
+# Cuda), WINDOWS (overrides every method's L list), TORCH_ARGS (memory.py arguments),
+# FPMEM_BENCH_KINDS / FPMEM_BENCH_CUDA (the criterion bench's model and variant lists).
 CRITERION_FILTER=${CRITERION_FILTER:-}
 # Optional: the reduced POPGym experiment on CPU cores 2.. in the background
 # (EXPERIMENT_ARGS, e.g. "--preset reduced --steps 1000 --jobs 14"), the GPU work pinned to
@@ -53,16 +56,19 @@ fi
 
 if has torch; then
 step "torch reference (memory models)"
-timeout 100 python3 benches/torch_reference/memory.py > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
+timeout "${TORCH_TIMEOUT:-100}" python3 benches/torch_reference/memory.py ${TORCH_ARGS:-} > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
 fi
 
 
 if has update; then
 step "learning-step benchmarks: $METHODS"
+for be in ${UPDATE_BACKENDS:-cuda}; do
 for m in $METHODS; do
   case "$m" in *-stack) w=4;; fb-gru) w=32,64;; td3-gru) w=32,64;; *) w=64;; esac
-  step "bench update $m L=$w"
-  timeout "${UPDATE_TIMEOUT:-150}" $PIN "$BIN/fpmem" bench update --backend cuda --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
+  w=${WINDOWS:-$w}
+  step "bench update $m L=$w on $be"
+  timeout "${UPDATE_TIMEOUT:-150}" $PIN "$BIN/fpmem" bench update --backend "$be" --agent "$m" --window "$w" --warmup 3 --steps 10 >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
+done
 done
 fi
 if has criterion; then

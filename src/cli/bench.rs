@@ -6,6 +6,7 @@ use super::CliResult;
 use super::backend::BackendKind;
 use crate::data::TensorBatch;
 use crate::fp::Agent;
+use crate::memory::gru_fused;
 use crate::train::sweep::Method;
 use crate::train::{self, AgentKind, AgentTask, TrainConfig, Widths};
 use burn::backend::Autodiff;
@@ -169,16 +170,25 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         other => return Err(format!("unknown preset `{other}`; presets: paper, small").into()),
     };
     for &l in &args.window {
-        let (median, first, times) = crate::with_backend!(args.backend, |Bk, device| {
+        let (median, first, times, fused) = crate::with_backend!(args.backend, |Bk, device| {
             time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
+                .map(|(m, f, t)| {
+                    (
+                        m,
+                        f,
+                        t,
+                        gru_fused::available::<Bk>() && gru_fused::enabled(),
+                    )
+                })
                 .map_err(Box::<dyn std::error::Error>::from)
         })?;
         println!(
-            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"median_ms\": {median:.2}, \"first_s\": {first:.1}, \"min_ms\": {:.2}, \"steps\": {}}}",
+            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"median_ms\": {median:.2}, \"first_s\": {first:.1}, \"min_ms\": {:.2}, \"steps\": {}}}",
             args.agent,
             args.preset,
             args.gru_layers,
             args.backend,
+            if fused { "fused" } else { "generic" },
             times.iter().cloned().fold(f64::INFINITY, f64::min),
             times.len()
         );
