@@ -245,14 +245,10 @@ mod imp {
             let h0_p: CubeTensor<R> = prim(h0.clone());
             let client = out_p.client.clone();
             let (count, dim) = launch_dims(&client, n * h);
-            let out_t: Tensor<Self, 3> = wrap(out_p.clone());
+            let mut h_prev = h0.clone();
             for t in 0..l {
-                let h_prev = if t == 0 {
-                    h0.clone()
-                } else {
-                    out_t.clone().narrow(0, t - 1, 1).reshape([n, h])
-                };
                 let gh = contiguous(h_prev.matmul(w_hh.clone()));
+                let h_next: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, h], &device));
                 gru_step_forward::launch::<F, R>(
                     &client,
                     count.clone(),
@@ -262,11 +258,13 @@ mod imp {
                     b_hh.clone().into_tensor_arg(),
                     h0_p.clone().into_tensor_arg(),
                     out_p.clone().into_tensor_arg(),
+                    h_next.clone().into_tensor_arg(),
                     saved_p.clone().into_tensor_arg(),
                     t,
                     n,
                     h,
                 );
+                h_prev = wrap(h_next);
             }
             (out_p, saved_p)
         }
@@ -287,6 +285,7 @@ mod imp {
             let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());
             let mut m: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
             for t in (0..l).rev() {
+                let dgh_next: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, 3 * h], &device));
                 gru_step_backward::launch::<F, R>(
                     &client,
                     count.clone(),
@@ -299,12 +298,12 @@ mod imp {
                     carry.clone().into_tensor_arg(),
                     dgi_p.clone().into_tensor_arg(),
                     dgh_p.clone().into_tensor_arg(),
+                    dgh_next.clone().into_tensor_arg(),
                     t,
                     n,
                     h,
                 );
-                let dgh_step = dgh_t.clone().narrow(0, t, 1).reshape([n, 3 * h]);
-                m = contiguous(dgh_step.matmul(w_t.clone()));
+                m = contiguous(wrap::<Self, 2>(dgh_next).matmul(w_t.clone()));
             }
             // After the loop `m = dgh_0 W_hhᵀ` and `carry = dh_0 ⊙ z_0`.
             let dh0 = wrap::<Self, 2>(m) + wrap::<Self, 2>(carry);

@@ -19,8 +19,9 @@ fn sigmoid<F: Float>(x: F) -> F {
     F::new(1.0) / (F::new(1.0) + F::exp(-x))
 }
 
-/// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]` and
-/// `saved[t]`. One thread per `(n, j)`, `j < H`.
+/// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]`, `saved[t]`
+/// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads (a
+/// view into `out` at offset `t·N·H` is not aligned for every matmul kernel on CUDA). One thread per `(n, j)`, `j < H`.
 #[cube(launch)]
 pub fn gru_step_forward<F: Float>(
     gi: &Tensor<F>,
@@ -28,6 +29,7 @@ pub fn gru_step_forward<F: Float>(
     b_hh: &Tensor<F>,
     h0: &Tensor<F>,
     out: &mut Tensor<F>,
+    h_next: &mut Tensor<F>,
     saved: &mut Tensor<F>,
     t: usize,
     batch: usize,
@@ -53,7 +55,9 @@ pub fn gru_step_forward<F: Float>(
     } else {
         out[((t - 1) * batch + n) * hidden + j]
     };
-    out[(t * batch + n) * hidden + j] = nn + z * (h_prev - nn);
+    let h_t = nn + z * (h_prev - nn);
+    out[(t * batch + n) * hidden + j] = h_t;
+    h_next[pos] = h_t;
     let s_base = (t * batch + n) * 4 * hidden;
     saved[s_base + j] = r;
     saved[s_base + hidden + j] = z;
@@ -64,7 +68,8 @@ pub fn gru_step_forward<F: Float>(
 /// One backward step `t`. `dh_t = dout[t] + m + carry`, where `m = dgh_{t+1} W_hhᵀ` (zeros at
 /// `t = L − 1`) and `carry = dh_{t+1} ⊙ z_{t+1}` (zeros at the start); writes the gate
 /// gradients `dgi[t] = (da_r, da_z, da_n)` and `dgh[t] = (da_r, da_z, da_n ⊙ r)` (both
-/// `[L, N, 3H]`) and replaces `carry` by `dh_t ⊙ z_t`.
+/// `[L, N, 3H]`), `dgh[t]` again into the fresh `dgh_next: [N, 3H]` (the next matmul's input,
+/// for the alignment reason of [`gru_step_forward`]), and replaces `carry` by `dh_t ⊙ z_t`.
 #[cube(launch)]
 pub fn gru_step_backward<F: Float>(
     dout: &Tensor<F>,
@@ -75,6 +80,7 @@ pub fn gru_step_backward<F: Float>(
     carry: &mut Tensor<F>,
     dgi: &mut Tensor<F>,
     dgh: &mut Tensor<F>,
+    dgh_next: &mut Tensor<F>,
     t: usize,
     batch: usize,
     hidden: usize,
@@ -110,5 +116,9 @@ pub fn gru_step_backward<F: Float>(
     dgh[g_base + j] = da_r;
     dgh[g_base + hidden + j] = da_z;
     dgh[g_base + 2 * hidden + j] = da_n * r;
+    let g_row = n * 3 * hidden;
+    dgh_next[g_row + j] = da_r;
+    dgh_next[g_row + hidden + j] = da_z;
+    dgh_next[g_row + 2 * hidden + j] = da_n * r;
     carry[pos] = dh * z;
 }
