@@ -73,7 +73,7 @@ done
 fi
 if has criterion; then
 step "criterion memory bench (cuda group)"
-timeout "${CRITERION_TIMEOUT:-220}" $PIN "$BIN/memory-bench" --bench cuda --noplot $CRITERION_FILTER > "$OUT/criterion.txt" 2>&1
+timeout "${CRITERION_TIMEOUT:-220}" $PIN "$BIN/memory-bench" --bench --noplot "${CRITERION_FILTER:-cuda}" > "$OUT/criterion.txt" 2>&1
 fi
 if [ -n "$EXPERIMENT_ARGS" ]; then
   step "waiting for the experiment"

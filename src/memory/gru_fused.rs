@@ -5,9 +5,10 @@
 //!
 //! It runs on Burn's CubeCL backends without op fusion (`CubeBackend<R, f32, …>`, with and
 //! without `Autodiff`): `fpmem --backend cuda` and, in builds with the `wgpu` feature,
-//! `--backend wgpu`. Every other backend, and these ones after [`set_enabled`]`(false)` or with
-//! `FPMEM_GRU_KERNEL=generic` in the environment, runs the generic implementation, which stays
-//! the reference the tests compare against (`tests/gru_kernel.rs`, `fpmem selftest`).
+//! `--backend wgpu`, when switched on ([`set_enabled`] or `FPMEM_GRU_KERNEL=fused` in the
+//! environment; off by default until verified on CUDA). Every other backend runs the generic
+//! implementation, which stays the reference the tests compare against
+//! (`tests/gru_kernel.rs`, `fpmem selftest`).
 //!
 //! The backward pass is written out by hand (see [`super::gru_kernel::gru_step_backward`]):
 //! per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the weight gradient
@@ -36,8 +37,11 @@ const OFF: u8 = 2;
 static SWITCH: AtomicU8 = AtomicU8::new(UNSET);
 static ENV: OnceLock<bool> = OnceLock::new();
 
-/// Turns the fused GRU kernels on or off for the whole process (default: on, unless the
-/// environment has `FPMEM_GRU_KERNEL=generic`). Off, every backend runs the generic GRU.
+/// Turns the fused GRU kernels on or off for the whole process. Default: **off** unless the
+/// environment has `FPMEM_GRU_KERNEL=fused` — opt-in until the fused ≡ generic check has
+/// passed on CUDA (it passes on WGPU/llvmpipe in the test suite; the first CUDA run of
+/// 2026-12-14 failed it before the aligned-buffer fix, BENCHMARKS.md). Off, every backend runs
+/// the generic GRU.
 pub fn set_enabled(enabled: bool) {
     SWITCH.store(if enabled { ON } else { OFF }, Ordering::Relaxed);
 }
@@ -48,7 +52,7 @@ pub fn enabled() -> bool {
         ON => true,
         OFF => false,
         _ => *ENV.get_or_init(|| {
-            std::env::var("FPMEM_GRU_KERNEL").map_or(true, |v| !v.eq_ignore_ascii_case("generic"))
+            std::env::var("FPMEM_GRU_KERNEL").is_ok_and(|v| v.eq_ignore_ascii_case("fused"))
         }),
     }
 }
