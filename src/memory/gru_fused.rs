@@ -38,10 +38,11 @@ static SWITCH: AtomicU8 = AtomicU8::new(UNSET);
 static ENV: OnceLock<bool> = OnceLock::new();
 
 /// Turns the fused GRU kernels on or off for the whole process. Default: **off** unless the
-/// environment has `FPMEM_GRU_KERNEL=fused` — opt-in until the fused ≡ generic check has
-/// passed on CUDA (it passes on WGPU/llvmpipe in the test suite; the first CUDA run of
-/// 2026-12-14 failed it before the aligned-buffer fix, BENCHMARKS.md). Off, every backend runs
-/// the generic GRU.
+/// environment has `FPMEM_GRU_KERNEL=fused` — opt-in until the fused ≡ generic check passes
+/// on CUDA: it passes on WGPU/llvmpipe in the test suite but failed on an H100 in both device
+/// runs of 2026-12-14 (max |Δ| ≈ 1) — most likely because the kernels then indexed densely
+/// while CubeCL pads rows on CUDA; they now index through strides, which is not yet checked on
+/// CUDA (BENCHMARKS.md). Off, every backend runs the generic GRU.
 pub fn set_enabled(enabled: bool) {
     SWITCH.store(if enabled { ON } else { OFF }, Ordering::Relaxed);
 }

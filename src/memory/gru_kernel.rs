@@ -1,7 +1,9 @@
 //! CubeCL kernels of the fused GRU recurrence ([`super::gru_fused`]): the element-wise gate
 //! math of one time step, forward and backward, each a single launch over `N × H` threads.
 //!
-//! Layouts (all contiguous, time-major):
+//! Layouts (time-major; every index goes through the tensor's own strides, because CubeCL's
+//! allocator pads rows — e.g. on CUDA a `[5, 3, 6]` f32 tensor gets a row pitch of more than 6
+//! elements — so "contiguous" does not mean dense):
 //! - `gi: [L, N, 3H]` input-side pre-activations `x W_ih + b_ih`, gates (r, z, n);
 //! - `gh: [N, 3H]` the hidden-side product `h_{t−1} W_hh` of the current step (no bias);
 //! - `b_hh: [3H]`;
@@ -20,8 +22,8 @@ fn sigmoid<F: Float>(x: F) -> F {
 }
 
 /// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]`, `saved[t]`
-/// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads (a
-/// view into `out` at offset `t·N·H` is not aligned for every matmul kernel on CUDA). One thread per `(n, j)`, `j < H`.
+/// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads (so the
+/// matmul never reads a view at an offset into `out`). One thread per `(n, j)`, `j < H`.
 #[cube(launch)]
 pub fn gru_step_forward<F: Float>(
     gi: &Tensor<F>,
@@ -41,35 +43,40 @@ pub fn gru_step_forward<F: Float>(
     }
     let n = pos / hidden;
     let j = pos % hidden;
-    let g3 = 3 * hidden;
-    let gi_base = (t * batch + n) * g3;
-    let gh_base = n * g3;
-    let a_r = gi[gi_base + j] + gh[gh_base + j] + b_hh[j];
-    let a_z = gi[gi_base + hidden + j] + gh[gh_base + hidden + j] + b_hh[hidden + j];
-    let hn = gh[gh_base + 2 * hidden + j] + b_hh[2 * hidden + j];
+    let gi_row = t * gi.stride(0) + n * gi.stride(1);
+    let gi_c = gi.stride(2);
+    let gh_row = n * gh.stride(0);
+    let gh_c = gh.stride(1);
+    let b_c = b_hh.stride(0);
+    let a_r = gi[gi_row + j * gi_c] + gh[gh_row + j * gh_c] + b_hh[j * b_c];
+    let a_z = gi[gi_row + (hidden + j) * gi_c]
+        + gh[gh_row + (hidden + j) * gh_c]
+        + b_hh[(hidden + j) * b_c];
+    let hn = gh[gh_row + (2 * hidden + j) * gh_c] + b_hh[(2 * hidden + j) * b_c];
     let r = sigmoid::<F>(a_r);
     let z = sigmoid::<F>(a_z);
-    let nn = F::tanh(gi[gi_base + 2 * hidden + j] + r * hn);
+    let nn = F::tanh(gi[gi_row + (2 * hidden + j) * gi_c] + r * hn);
     let h_prev = if t == 0 {
-        h0[pos]
+        h0[n * h0.stride(0) + j * h0.stride(1)]
     } else {
-        out[((t - 1) * batch + n) * hidden + j]
+        out[(t - 1) * out.stride(0) + n * out.stride(1) + j * out.stride(2)]
     };
     let h_t = nn + z * (h_prev - nn);
-    out[(t * batch + n) * hidden + j] = h_t;
-    h_next[pos] = h_t;
-    let s_base = (t * batch + n) * 4 * hidden;
-    saved[s_base + j] = r;
-    saved[s_base + hidden + j] = z;
-    saved[s_base + 2 * hidden + j] = nn;
-    saved[s_base + 3 * hidden + j] = hn;
+    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = h_t;
+    h_next[n * h_next.stride(0) + j * h_next.stride(1)] = h_t;
+    let s_row = t * saved.stride(0) + n * saved.stride(1);
+    let s_c = saved.stride(2);
+    saved[s_row + j * s_c] = r;
+    saved[s_row + (hidden + j) * s_c] = z;
+    saved[s_row + (2 * hidden + j) * s_c] = nn;
+    saved[s_row + (3 * hidden + j) * s_c] = hn;
 }
 
 /// One backward step `t`. `dh_t = dout[t] + m + carry`, where `m = dgh_{t+1} W_hhᵀ` (zeros at
 /// `t = L − 1`) and `carry = dh_{t+1} ⊙ z_{t+1}` (zeros at the start); writes the gate
 /// gradients `dgi[t] = (da_r, da_z, da_n)` and `dgh[t] = (da_r, da_z, da_n ⊙ r)` (both
 /// `[L, N, 3H]`), `dgh[t]` again into the fresh `dgh_next: [N, 3H]` (the next matmul's input,
-/// for the alignment reason of [`gru_step_forward`]), and replaces `carry` by `dh_t ⊙ z_t`.
+/// as in [`gru_step_forward`]), and replaces `carry` by `dh_t ⊙ z_t`.
 #[cube(launch)]
 pub fn gru_step_backward<F: Float>(
     dout: &Tensor<F>,
@@ -91,16 +98,20 @@ pub fn gru_step_backward<F: Float>(
     }
     let n = pos / hidden;
     let j = pos % hidden;
-    let dh = dout[(t * batch + n) * hidden + j] + m[pos] + carry[pos];
-    let s_base = (t * batch + n) * 4 * hidden;
-    let r = saved[s_base + j];
-    let z = saved[s_base + hidden + j];
-    let nn = saved[s_base + 2 * hidden + j];
-    let hn = saved[s_base + 3 * hidden + j];
+    let c_idx = n * carry.stride(0) + j * carry.stride(1);
+    let dh = dout[t * dout.stride(0) + n * dout.stride(1) + j * dout.stride(2)]
+        + m[n * m.stride(0) + j * m.stride(1)]
+        + carry[c_idx];
+    let s_row = t * saved.stride(0) + n * saved.stride(1);
+    let s_c = saved.stride(2);
+    let r = saved[s_row + j * s_c];
+    let z = saved[s_row + (hidden + j) * s_c];
+    let nn = saved[s_row + (2 * hidden + j) * s_c];
+    let hn = saved[s_row + (3 * hidden + j) * s_c];
     let h_prev = if t == 0 {
-        h0[pos]
+        h0[n * h0.stride(0) + j * h0.stride(1)]
     } else {
-        out[((t - 1) * batch + n) * hidden + j]
+        out[(t - 1) * out.stride(0) + n * out.stride(1) + j * out.stride(2)]
     };
     let one = F::new(1.0);
     let dn = dh * (one - z);
@@ -109,16 +120,20 @@ pub fn gru_step_backward<F: Float>(
     let dr = da_n * hn;
     let da_z = dz * z * (one - z);
     let da_r = dr * r * (one - r);
-    let g_base = (t * batch + n) * 3 * hidden;
-    dgi[g_base + j] = da_r;
-    dgi[g_base + hidden + j] = da_z;
-    dgi[g_base + 2 * hidden + j] = da_n;
-    dgh[g_base + j] = da_r;
-    dgh[g_base + hidden + j] = da_z;
-    dgh[g_base + 2 * hidden + j] = da_n * r;
-    let g_row = n * 3 * hidden;
-    dgh_next[g_row + j] = da_r;
-    dgh_next[g_row + hidden + j] = da_z;
-    dgh_next[g_row + 2 * hidden + j] = da_n * r;
-    carry[pos] = dh * z;
+    let gi_row = t * dgi.stride(0) + n * dgi.stride(1);
+    let gi_c = dgi.stride(2);
+    dgi[gi_row + j * gi_c] = da_r;
+    dgi[gi_row + (hidden + j) * gi_c] = da_z;
+    dgi[gi_row + (2 * hidden + j) * gi_c] = da_n;
+    let gh_row = t * dgh.stride(0) + n * dgh.stride(1);
+    let gh_c = dgh.stride(2);
+    dgh[gh_row + j * gh_c] = da_r;
+    dgh[gh_row + (hidden + j) * gh_c] = da_z;
+    dgh[gh_row + (2 * hidden + j) * gh_c] = da_n * r;
+    let nx_row = n * dgh_next.stride(0);
+    let nx_c = dgh_next.stride(1);
+    dgh_next[nx_row + j * nx_c] = da_r;
+    dgh_next[nx_row + (hidden + j) * nx_c] = da_z;
+    dgh_next[nx_row + (2 * hidden + j) * nx_c] = da_n * r;
+    carry[c_idx] = dh * z;
 }
