@@ -110,7 +110,6 @@ mod imp {
     use burn::tensor::backend::Backend;
     use burn::tensor::ops::FloatTensor;
     use burn::tensor::{Tensor, TensorPrimitive};
-    use burn_cubecl::kernel::into_contiguous;
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
     use cubecl::{CubeDim, calculate_cube_count_elemwise};
@@ -214,18 +213,6 @@ mod imp {
         (calculate_cube_count_elemwise(client, n, dim), dim)
     }
 
-    fn contiguous<
-        R: CubeRuntime,
-        F: FloatElement,
-        I: IntElement,
-        BT: BoolElement,
-        const D: usize,
-    >(
-        t: Tensor<CubeBackend<R, F, I, BT>, D>,
-    ) -> CubeTensor<R> {
-        into_contiguous(prim(t))
-    }
-
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
         for CubeBackend<R, F, I, BT>
     {
@@ -235,24 +222,18 @@ mod imp {
             w_hh: CubeTensor<R>,
             b_hh: CubeTensor<R>,
         ) -> (CubeTensor<R>, CubeTensor<R>) {
-            let gi: Tensor<Self, 3> = wrap(into_contiguous(gi));
-            let h0: Tensor<Self, 2> = wrap(into_contiguous(h0));
-            let w_hh: Tensor<Self, 2> = wrap(w_hh);
-            let b_hh = into_contiguous(b_hh);
-            let [l, n, g3] = gi.dims();
+            let gi_view: Tensor<Self, 3> = wrap(gi.clone());
+            let [l, n, g3] = gi_view.dims();
             let h = g3 / 3;
-            let device = gi.device();
-            let out = Tensor::<Self, 3>::empty([l, n, h], &device);
-            let saved = Tensor::<Self, 3>::empty([l, n, 4 * h], &device);
-            let gi = prim(gi);
-            let out_p: CubeTensor<R> = prim(out);
-            let saved_p: CubeTensor<R> = prim(saved);
-            let h0_p: CubeTensor<R> = prim(h0.clone());
-            let client = out_p.client.clone();
+            let device = gi_view.device();
+            let w_hh: Tensor<Self, 2> = wrap(w_hh);
+            let out: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, h], &device));
+            let saved: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 4 * h], &device));
+            let client = out.client.clone();
             let (count, dim) = launch_dims(&client, n * h);
-            let mut h_prev = h0.clone();
+            let mut h_prev: Tensor<Self, 2> = wrap(h0.clone());
             for t in 0..l {
-                let gh = contiguous(h_prev.matmul(w_hh.clone()));
+                let gh: CubeTensor<R> = prim(h_prev.matmul(w_hh.clone()));
                 let h_next: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, h], &device));
                 gru_step_forward::launch::<F, R>(
                     &client,
@@ -261,23 +242,21 @@ mod imp {
                     gi.clone().into_tensor_arg(),
                     gh.into_tensor_arg(),
                     b_hh.clone().into_tensor_arg(),
-                    h0_p.clone().into_tensor_arg(),
-                    out_p.clone().into_tensor_arg(),
+                    h0.clone().into_tensor_arg(),
+                    out.clone().into_tensor_arg(),
                     h_next.clone().into_tensor_arg(),
-                    saved_p.clone().into_tensor_arg(),
+                    saved.clone().into_tensor_arg(),
                     t,
                     n,
                     h,
                 );
                 h_prev = wrap(h_next);
             }
-            (out_p, saved_p)
+            (out, saved)
         }
 
         fn backward(state: State<Self>, dout: CubeTensor<R>) -> Grads<Self> {
             let (h0, w_hh, out, saved) = state;
-            let dout = into_contiguous(dout);
-            let h0 = into_contiguous(h0);
             let out_view: Tensor<Self, 3> = wrap(out.clone());
             let [l, n, h] = out_view.dims();
             let device = out_view.device();
@@ -308,7 +287,7 @@ mod imp {
                     n,
                     h,
                 );
-                m = contiguous(wrap::<Self, 2>(dgh_next).matmul(w_t.clone()));
+                m = prim(wrap::<Self, 2>(dgh_next).matmul(w_t.clone()));
             }
             // After the loop `m = dgh_0 W_hhᵀ` and `carry = dh_0 ⊙ z_0`.
             let dh0 = wrap::<Self, 2>(m) + wrap::<Self, 2>(carry);

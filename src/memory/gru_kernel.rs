@@ -21,6 +21,16 @@ fn sigmoid<F: Float>(x: F) -> F {
     F::new(1.0) / (F::new(1.0) + F::exp(-x))
 }
 
+/// `h_{t−1}[n, j]`: `h0` at `t = 0`, else `out[t − 1]`.
+#[cube]
+fn previous_hidden<F: Float>(h0: &Tensor<F>, out: &Tensor<F>, t: usize, n: usize, j: usize) -> F {
+    if t == 0 {
+        h0[n * h0.stride(0) + j * h0.stride(1)]
+    } else {
+        out[(t - 1) * out.stride(0) + n * out.stride(1) + j * out.stride(2)]
+    }
+}
+
 /// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]`, `saved[t]`
 /// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads (so the
 /// matmul never reads a view at an offset into `out`). One thread per `(n, j)`, `j < H`.
@@ -56,11 +66,7 @@ pub fn gru_step_forward<F: Float>(
     let r = sigmoid::<F>(a_r);
     let z = sigmoid::<F>(a_z);
     let nn = F::tanh(gi[gi_row + (2 * hidden + j) * gi_c] + r * hn);
-    let h_prev = if t == 0 {
-        h0[n * h0.stride(0) + j * h0.stride(1)]
-    } else {
-        out[(t - 1) * out.stride(0) + n * out.stride(1) + j * out.stride(2)]
-    };
+    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
     let h_t = nn + z * (h_prev - nn);
     out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = h_t;
     h_next[n * h_next.stride(0) + j * h_next.stride(1)] = h_t;
@@ -108,11 +114,7 @@ pub fn gru_step_backward<F: Float>(
     let z = saved[s_row + (hidden + j) * s_c];
     let nn = saved[s_row + (2 * hidden + j) * s_c];
     let hn = saved[s_row + (3 * hidden + j) * s_c];
-    let h_prev = if t == 0 {
-        h0[n * h0.stride(0) + j * h0.stride(1)]
-    } else {
-        out[(t - 1) * out.stride(0) + n * out.stride(1) + j * out.stride(2)]
-    };
+    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
     let one = F::new(1.0);
     let dn = dh * (one - z);
     let dz = dh * (h_prev - nn);
