@@ -108,6 +108,25 @@ fn run_all_entry_point_covers_every_model_and_check() {
     assert_all_passed(&reports);
 }
 
+/// `run_all_with`'s filter: a prefix selects every case below it, an unknown name is an error.
+#[test]
+fn run_all_with_filters_by_check_name() {
+    let only = ["stack".to_string(), "none".to_string()];
+    let mut seen = 0;
+    let reports =
+        conformance::run_all_with::<Ad>(&device(), TOL, Some(&only), &mut |_| seen += 1).unwrap();
+    let mut models: Vec<&str> = reports.iter().map(|r| r.model.as_str()).collect();
+    models.dedup();
+    assert_eq!(models, ["stack/zeros", "stack/repeat_first", "none"]);
+    assert_eq!(seen, reports.len());
+    assert_all_passed(&reports);
+    let bad = ["lstm".to_string()];
+    match conformance::run_all_with::<Ad>(&device(), TOL, Some(&bad), &mut |_| {}) {
+        Err(Error::InvalidConfig(msg)) => assert!(msg.contains("lstm") && msg.contains("fused-gru")),
+        other => panic!("expected InvalidConfig, got {:?}", other.map(|r| r.len())),
+    }
+}
+
 /// A tolerance that is too tight must make the diff checks fail (the checks are not vacuous).
 #[test]
 fn conformance_detects_a_tolerance_violation() {

@@ -18,6 +18,10 @@ pub struct SelftestArgs {
     /// Tolerance on max |a − b| (the issue: 1e-5 on ndarray, 1e-4 on CUDA).
     #[arg(long)]
     pub tol: Option<f32>,
+    /// Run only these checks (comma separated): `fused-gru`, `gru`, `s4d`, `transformer`
+    /// (both variants), `transformer/sigma`, `stack`, `none`, …; default: all.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
 }
 
 /// Runs the self-test; exits non-zero if a check fails.
@@ -39,7 +43,8 @@ pub fn run(args: SelftestArgs) -> CliResult {
         );
     };
     let reports = crate::with_backend!(args.backend, |B, device| {
-        conformance::run_all_with::<Autodiff<B>>(&device, tol, &mut print)
+        let only = (!args.only.is_empty()).then_some(args.only.as_slice());
+        conformance::run_all_with::<Autodiff<B>>(&device, tol, only, &mut print)
             .map_err(Box::<dyn std::error::Error>::from)
     })?;
     let failed = reports.iter().filter(|r| !r.passed).count();

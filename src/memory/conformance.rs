@@ -831,21 +831,58 @@ pub fn run_forward_checks<B: Backend>(
 /// # Errors
 /// Propagates an error of a model or of a configuration (a failure, not a check result).
 pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<CheckReport>> {
-    run_all_with::<B>(device, tol, &mut |_| {})
+    run_all_with::<B>(device, tol, None, &mut |_| {})
+}
+
+/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru` (the fused-kernel check)
+/// and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
+pub fn check_names() -> Vec<String> {
+    std::iter::once("fused-gru".to_string())
+        .chain(tiny_cases().into_iter().map(|c| c.name))
+        .collect()
 }
 
 /// [`run_all`], calling `on_report` as each check finishes (for progress on slow backends,
-/// where the first call of every kernel compiles it).
+/// where the first call of every kernel compiles it). `only` restricts the run to the named
+/// checks of [`check_names`] (a name matches itself and every case below it: `transformer`
+/// selects `transformer/sigma` and `transformer/plain`); `None` runs them all.
+///
+/// # Errors
+/// [`crate::Error::InvalidConfig`] for a name in `only` that selects nothing; otherwise as
+/// [`run_all`].
 pub fn run_all_with<B: AutodiffBackend>(
     device: &B::Device,
     tol: f32,
+    only: Option<&[String]>,
     on_report: &mut dyn FnMut(&CheckReport),
 ) -> Result<Vec<CheckReport>> {
+    let selected = |name: &str| {
+        only.is_none_or(|names| {
+            names
+                .iter()
+                .any(|n| name == n || name.starts_with(&format!("{n}/")))
+        })
+    };
+    if let Some(names) = only {
+        let all = check_names();
+        if let Some(bad) = names
+            .iter()
+            .find(|n| !all.iter().any(|a| a == *n || a.starts_with(&format!("{n}/"))))
+        {
+            return Err(crate::Error::InvalidConfig(format!(
+                "unknown conformance check `{bad}` (known: {})",
+                all.join(", ")
+            )));
+        }
+    }
     B::seed(device, 0);
     let shape = CheckShape::TINY;
-    let mut out = check_fused_gru::<B>(device, tol)?;
-    out.iter().for_each(&mut *on_report);
-    for case in tiny_cases() {
+    let mut out = Vec::new();
+    if selected("fused-gru") {
+        out = check_fused_gru::<B>(device, tol)?;
+        out.iter().for_each(&mut *on_report);
+    }
+    for case in tiny_cases().into_iter().filter(|c| selected(&c.name)) {
         let model = case.config.init::<B>(device)?;
         let forward =
             run_forward_checks::<B::InnerBackend>(&case.name, &model.valid(), shape, tol, device)?;
