@@ -5,14 +5,22 @@
 # fb-gru, 32, cuda). Writes $OUT/first-call-<method>-<backend>.txt and a summary (kernels
 # compiled, autotune runs, lines per 10 s) to $OUT/first-call-summary.txt.
 #
+# The autotune results (small, unlike the PTX cache, which is not kept here) go to
+# .cubecl-cache/autotune and come back as $OUT/autotune-cache.tar.gz; a later call that carries
+# it as $BIN/autotune-cache.tar.gz starts from them (autotune skipped for every key it holds).
+#
 #   METHOD=fb-gru L=32 BACKEND=cuda FIRST_TIMEOUT=150 bash benches/gpu/first-call.sh
 source "$(dirname "$0")/setup.sh"
 METHOD=${METHOD:-fb-gru}; L=${L:-32}; BACKEND=${BACKEND:-cuda}
+TUNE=$PWD/.cubecl-cache/autotune
+mkdir -p "$TUNE"
+[ -f "$BIN/autotune-cache.tar.gz" ] && tar xzf "$BIN/autotune-cache.tar.gz" -C "$TUNE"
 cat > cubecl.toml <<TOML
 [compilation]
 logger = { level = "basic", stderr = true }
 [autotune]
 logger = { level = "minimal", stderr = true }
+cache = { file = "$TUNE" }
 TOML
 f="$OUT/first-call-$METHOD-$BACKEND.txt"
 log "first call: $METHOD L=$L on $BACKEND (${FIRST_TIMEOUT:-150} s)"
@@ -29,4 +37,6 @@ for line in sys.stdin:
   echo "autotune lines: $(grep -ci autotun "$f")"
   echo "lines per 10 s:"; awk '{ b = int($1 / 10) * 10; n[b]++ } END { for (k in n) print k, n[k] }' "$f" | sort -n
   echo "last lines:"; tail -5 "$f" | cut -c1-300; } >> "$OUT/first-call-summary.txt"
+tar czf "$OUT/autotune-cache.tar.gz" -C "$TUNE" .
+echo "autotune cache: $(du -sh "$TUNE" | cut -f1)" >> "$OUT/first-call-summary.txt"
 rm -f cubecl.toml
