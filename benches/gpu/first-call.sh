@@ -2,8 +2,9 @@
 # Where the first learning step's time goes on a cold machine: CubeCL's compilation log (one
 # line per compiled kernel) and autotune log on stderr, each line prefixed with the seconds
 # since the command started, for one `fpmem bench update` (METHOD, L, BACKEND; default
-# fb-gru, 32, cuda). Writes $OUT/first-call-<method>-<backend>.txt and a summary (kernels
-# compiled, autotune runs, lines per 10 s) to $OUT/first-call-summary.txt.
+# fb-gru, 32, cuda; FPMEM: the binary, default $BIN/fpmem). Writes
+# $OUT/first-call-<method>-<backend>-<binary>.txt and a summary (kernels compiled, autotune
+# runs, lines per 10 s) to $OUT/first-call-summary.txt.
 #
 # The autotune results (small, unlike the PTX cache, which is not kept here) go to
 # .cubecl-cache/autotune and come back as $OUT/autotune-cache.tar.gz; a later call that carries
@@ -11,7 +12,7 @@
 #
 #   METHOD=fb-gru L=32 BACKEND=cuda FIRST_TIMEOUT=150 bash benches/gpu/first-call.sh
 source "$(dirname "$0")/setup.sh"
-METHOD=${METHOD:-fb-gru}; L=${L:-32}; BACKEND=${BACKEND:-cuda}
+METHOD=${METHOD:-fb-gru}; L=${L:-32}; BACKEND=${BACKEND:-cuda}; FPMEM=${FPMEM:-$BIN/fpmem}
 TUNE=$PWD/.cubecl-cache/autotune
 mkdir -p "$TUNE"
 [ -f "$BIN/autotune-cache.tar.gz" ] && tar xzf "$BIN/autotune-cache.tar.gz" -C "$TUNE"
@@ -22,9 +23,9 @@ logger = { level = "basic", stderr = true }
 logger = { level = "minimal", stderr = true }
 cache = { file = "$TUNE" }
 TOML
-f="$OUT/first-call-$METHOD-$BACKEND.txt"
+f="$OUT/first-call-$METHOD-$BACKEND-$(basename "$FPMEM").txt"
 log "first call: $METHOD L=$L on $BACKEND (${FIRST_TIMEOUT:-150} s)"
-timeout "${FIRST_TIMEOUT:-150}" "$BIN/fpmem" bench update --backend "$BACKEND" --agent "$METHOD" \
+timeout "${FIRST_TIMEOUT:-150}" "$FPMEM" bench update --backend "$BACKEND" --agent "$METHOD" \
     --window "$L" --warmup "${WARMUP:-1}" --steps "${STEPS:-3}" 2>&1 \
   | python3 -u -c '
 import sys, time
@@ -32,7 +33,7 @@ t0 = time.time()
 for line in sys.stdin:
     sys.stdout.write(f"{time.time() - t0:8.2f} {line}")
 ' > "$f"
-{ echo "$METHOD L=$L $BACKEND: $(wc -l < "$f") lines"
+{ echo "$(basename "$FPMEM") $METHOD L=$L $BACKEND: $(wc -l < "$f") lines"
   echo "compiled (lines with \"compil\"): $(grep -ci compil "$f")"
   echo "autotune lines: $(grep -ci autotun "$f")"
   echo "lines per 10 s:"; awk '{ b = int($1 / 10) * 10; n[b]++ } END { for (k in n) print k, n[k] }' "$f" | sort -n
