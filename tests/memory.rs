@@ -122,7 +122,9 @@ fn run_all_with_filters_by_check_name() {
     assert_all_passed(&reports);
     let bad = ["lstm".to_string()];
     match conformance::run_all_with::<Ad>(&device(), TOL, Some(&bad), &mut |_| {}) {
-        Err(Error::InvalidConfig(msg)) => assert!(msg.contains("lstm") && msg.contains("fused-gru")),
+        Err(Error::InvalidConfig(msg)) => {
+            assert!(msg.contains("lstm") && msg.contains("fused-gru"))
+        }
         other => panic!("expected InvalidConfig, got {:?}", other.map(|r| r.len())),
     }
 }

@@ -8,8 +8,8 @@ pub enum BackendKind {
     /// CPU, `burn::backend::NdArray` (always available).
     Ndarray,
     /// NVIDIA GPU: Burn's CubeCL backend on CUDA without op fusion, where the GRU recurrence
-    /// can run as fpmem's fused kernels (`memory::gru_fused`, opt-in with
-    /// `FPMEM_GRU_KERNEL=fused`); binaries built with `--features cuda`.
+    /// runs as fpmem's fused kernels (`memory::gru_fused`; `FPMEM_GRU_KERNEL=generic` for the
+    /// generic loop); binaries built with `--features cuda`.
     Cuda,
     /// NVIDIA GPU: `burn::backend::Cuda` as Burn ships it (with op fusion; the generic GRU
     /// loop, fused by Burn instead); binaries built with `--features cuda`.

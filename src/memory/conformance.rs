@@ -865,10 +865,10 @@ pub fn run_all_with<B: AutodiffBackend>(
     };
     if let Some(names) = only {
         let all = check_names();
-        if let Some(bad) = names
-            .iter()
-            .find(|n| !all.iter().any(|a| a == *n || a.starts_with(&format!("{n}/"))))
-        {
+        if let Some(bad) = names.iter().find(|n| {
+            !all.iter()
+                .any(|a| a == *n || a.starts_with(&format!("{n}/")))
+        }) {
             return Err(crate::Error::InvalidConfig(format!(
                 "unknown conformance check `{bad}` (known: {})",
                 all.join(", ")

@@ -5,19 +5,19 @@
 //!
 //! It runs on Burn's CubeCL backends without op fusion (`CubeBackend<R, f32, …>`, with and
 //! without `Autodiff`): `fpmem --backend cuda` and, in builds with the `wgpu` feature,
-//! `--backend wgpu`, when switched on ([`set_enabled`] or `FPMEM_GRU_KERNEL=fused` in the
-//! environment; off by default until verified on CUDA). Every other backend runs the generic
+//! `--backend wgpu`, **on by default** there (switched off with [`set_enabled`] or
+//! `FPMEM_GRU_KERNEL=generic` in the environment). Every other backend runs the generic
 //! implementation, which stays the reference the tests compare against
-//! (`tests/gru_kernel.rs`, `fpmem selftest`).
+//! (`tests/gru_kernel.rs` on WGPU/llvmpipe, `fpmem selftest --backend cuda` on a GPU).
 //!
 //! The backward pass is written out by hand (see [`super::gru_kernel::gru_step_backward`]):
 //! per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the weight gradient
 //! `dW_hh = Σ_t h_{t−1}ᵀ dgh_t` is one matmul over all `L · N` rows after the loop and
 //! `db_hh = Σ_t Σ_n dgh_t`.
 //!
-//! Decision (the spec leaves kernel design open): the matmuls stay Burn's (CubeCL's autotuned
-//! matmul, which may pick TF32 tensor-core kernels for f32 inputs on CUDA); only the
-//! element-wise work is custom. A persistent kernel that keeps `W_hh` on chip across steps is
+//! Decision (the spec leaves kernel design open): the matmuls stay Burn's (CubeCL's matmul,
+//! autotuned or its fixed default kernel, either of which uses TF32 tensor cores for f32 inputs
+//! on CUDA); only the element-wise work is custom. A persistent kernel that keeps `W_hh` on chip across steps is
 //! the next step of the CUDA-speed work.
 
 use std::any::Any;
@@ -37,12 +37,11 @@ const OFF: u8 = 2;
 static SWITCH: AtomicU8 = AtomicU8::new(UNSET);
 static ENV: OnceLock<bool> = OnceLock::new();
 
-/// Turns the fused GRU kernels on or off for the whole process. Default: **off** unless the
-/// environment has `FPMEM_GRU_KERNEL=fused` — opt-in until the fused ≡ generic check passes
-/// on CUDA: it passes on WGPU/llvmpipe in the test suite but failed on an H100 in both device
-/// runs of 2026-12-14 (max |Δ| ≈ 1) — most likely because the kernels then indexed densely
-/// while CubeCL pads rows on CUDA; they now index through strides, which is not yet checked on
-/// CUDA (BENCHMARKS.md). Off, every backend runs the generic GRU.
+/// Turns the fused GRU kernels on or off for the whole process. Default: **on** unless the
+/// environment has `FPMEM_GRU_KERNEL=generic` (or `off`). The fused ≡ generic check passes on
+/// WGPU/llvmpipe in the test suite and on an H100 (2026-12-14: outputs ≤ 2.1e-5, gradients
+/// ≤ 8.3e-5 relative, with TF32 matmuls; BENCHMARKS.md). Off, every backend runs the generic
+/// GRU.
 pub fn set_enabled(enabled: bool) {
     SWITCH.store(if enabled { ON } else { OFF }, Ordering::Relaxed);
 }
@@ -53,7 +52,8 @@ pub fn enabled() -> bool {
         ON => true,
         OFF => false,
         _ => *ENV.get_or_init(|| {
-            std::env::var("FPMEM_GRU_KERNEL").is_ok_and(|v| v.eq_ignore_ascii_case("fused"))
+            !std::env::var("FPMEM_GRU_KERNEL")
+                .is_ok_and(|v| v.eq_ignore_ascii_case("generic") || v.eq_ignore_ascii_case("off"))
         }),
     }
 }
