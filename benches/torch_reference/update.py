@@ -14,7 +14,7 @@ authors' code:
                                      (fpmem's decision in src/train/mod.rs; not the authors' split
                                      Pre_sa / Pre_sz networks of §6)
   td3-gru                            TD3 with the FB-M window wiring (§10): critic step, actor step,
-                                     Polyak Q̄ every 2nd update (timed as the mean of the two)
+                                     Polyak Q̄ every 2nd update (the median spans both kinds of step)
 
 The memory cores are benches/torch_reference/memory.py's (cuDNN nn.GRU, S4D with the FFT
 convolution, the AMAGO transformer). Each measurement runs `--warmup` untimed updates, then
