@@ -856,19 +856,18 @@ pub fn run_all_with<B: AutodiffBackend>(
     only: Option<&[String]>,
     on_report: &mut dyn FnMut(&CheckReport),
 ) -> Result<Vec<CheckReport>> {
-    let selected = |name: &str| {
-        only.is_none_or(|names| {
-            names
-                .iter()
-                .any(|n| name == n || name.starts_with(&format!("{n}/")))
-        })
+    // `pattern` selects the check `name` itself and every case below it (`transformer` →
+    // `transformer/sigma`).
+    let matches = |name: &str, pattern: &str| {
+        name == pattern
+            || name
+                .strip_prefix(pattern)
+                .is_some_and(|rest| rest.starts_with('/'))
     };
+    let selected = |name: &str| only.is_none_or(|names| names.iter().any(|n| matches(name, n)));
     if let Some(names) = only {
         let all = check_names();
-        if let Some(bad) = names.iter().find(|n| {
-            !all.iter()
-                .any(|a| a == *n || a.starts_with(&format!("{n}/")))
-        }) {
+        if let Some(bad) = names.iter().find(|n| !all.iter().any(|a| matches(a, n))) {
             return Err(crate::Error::InvalidConfig(format!(
                 "unknown conformance check `{bad}` (known: {})",
                 all.join(", ")

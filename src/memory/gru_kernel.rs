@@ -32,8 +32,9 @@ fn previous_hidden<F: Float>(h0: &Tensor<F>, out: &Tensor<F>, t: usize, n: usize
 }
 
 /// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]`, `saved[t]`
-/// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads (so the
-/// matmul never reads a view at an offset into `out`). One thread per `(n, j)`, `j < H`.
+/// and a copy of `h_t` into the fresh `h_next: [N, H]` that the next step's matmul reads
+/// directly (a slice `out[t]` reshaped to `[N, H]` could cost a copy launch per step). One thread
+/// per `(n, j)`, `j < H`.
 #[cube(launch)]
 pub fn gru_step_forward<F: Float>(
     gi: &Tensor<F>,
