@@ -20,6 +20,7 @@
 
 pub mod baselines;
 pub mod cli;
+pub(crate) mod cube;
 pub mod data;
 pub mod envs;
 pub mod error;
@@ -27,6 +28,8 @@ pub mod eval;
 pub mod explore;
 pub mod fp;
 pub mod memory;
+pub mod optim;
+pub mod profile;
 pub mod report;
 pub mod train;
 

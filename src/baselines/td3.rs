@@ -51,12 +51,13 @@ use crate::fp::nets::{Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use crate::fp::polyak::polyak;
 use crate::fp::{Agent, Metrics, Policy, checkpoint};
 use crate::memory::{AnyState, MemoryConfig};
+use crate::optim::Adam;
+use crate::profile;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{AutodiffModule, Module};
 use burn::nn::{Linear, LinearConfig};
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, GradientsParams, Optimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Int, Tensor};
 use std::path::Path;
@@ -349,8 +350,8 @@ pub struct Td3<B: AutodiffBackend> {
     critic: Td3Critic<B>,
     target: Td3Critic<B::InnerBackend>,
     actor: Option<Td3Actor<B>>,
-    opt_critic: OptimizerAdaptor<Adam, Td3Critic<B>, B>,
-    opt_actor: Option<OptimizerAdaptor<Adam, Td3Actor<B>, B>>,
+    opt_critic: Adam<B>,
+    opt_actor: Option<Adam<B>>,
     updates: u64,
     device: B::Device,
 }
@@ -458,6 +459,8 @@ impl<B: AutodiffBackend> Td3<B> {
             None => (pairs(o.clone(), a), None),
             Some(_) => (pairs(o.clone(), zero_last(a.clone())), Some(last(a))),
         };
+        let dev = o.device();
+        profile::mark::<B>(&dev, "target");
         let (q1, q2) = self.critic.forward(x, first, last(o))?;
         let (q1, q2) = match taken {
             Some(a) => ((q1 * a.clone()).sum_dim(1), (q2 * a).sum_dim(1)),
@@ -465,10 +468,13 @@ impl<B: AutodiffBackend> Td3<B> {
         };
         let q_mean = (q1.clone() + q2.clone()).mean().div_scalar(2.0);
         let loss = mse(q1, y.clone()) + mse(q2, y);
+        profile::mark::<B>(&dev, "critic.forward");
         let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+        profile::mark::<B>(&dev, "critic.backward");
         self.critic = self
             .opt_critic
             .step(self.config.lr_critic, self.critic.clone(), grads);
+        profile::mark::<B>(&dev, "critic.adam");
         let mut metrics = vec![
             ("td3/critic_loss", loss.inner()),
             ("td3/q_mean", q_mean.inner()),
@@ -487,8 +493,11 @@ impl<B: AutodiffBackend> Td3<B> {
             let x_a = pairs(o_next, shift_in(batch.actions.clone(), a));
             let (q1, q2) = self.critic.forward(x_a, first_next, last_next)?;
             let l_pi = q1.min_pair(q2).mean().neg();
+            profile::mark::<B>(&dev, "actor.forward");
             let grads = GradientsParams::from_grads(l_pi.backward(), &actor);
+            profile::mark::<B>(&dev, "actor.backward");
             self.actor = Some(opt.step(self.config.lr_actor, actor, grads));
+            profile::mark::<B>(&dev, "actor.adam");
             metrics.push(("actor/loss", l_pi.inner()));
         }
 
@@ -499,6 +508,7 @@ impl<B: AutodiffBackend> Td3<B> {
         {
             self.target =
                 polyak::<B, Td3Critic<B>>(self.target.clone(), &self.critic, self.config.tau);
+            profile::mark::<B>(&dev, "polyak");
         }
         Ok(Metrics(metrics))
     }

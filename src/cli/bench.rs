@@ -7,6 +7,7 @@ use super::backend::BackendKind;
 use crate::data::TensorBatch;
 use crate::fp::Agent;
 use crate::memory::gru_fused;
+use crate::optim;
 use crate::train::sweep::Method;
 use crate::train::{self, AgentKind, AgentTask, TrainConfig, Widths};
 use burn::backend::Autodiff;
@@ -47,6 +48,10 @@ pub struct UpdateArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
     pub backend: BackendKind,
+    /// After the timed steps, time as many more with a device sync between the phases of the
+    /// step (target, forward, backward, Adam, Polyak; `fpmem::profile`) and print their medians.
+    #[arg(long)]
+    pub phases: bool,
 }
 
 struct Shapes {
@@ -65,8 +70,26 @@ struct TimeUpdate<'a, B: AutodiffBackend> {
     started: Instant,
 }
 
+/// What one `bench update` measurement found.
+struct Timing {
+    /// Milliseconds per update (synced after each), in order.
+    times: Vec<f64>,
+    /// Milliseconds until `update` returned (host time to enqueue the step), in order.
+    enqueue: Vec<f64>,
+    /// Seconds from process start to the end of the warm-up.
+    first: f64,
+    /// Per phase (in step order), its median milliseconds over the profiled steps.
+    phases: Vec<(&'static str, f64)>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s.get(s.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
 impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
-    type Output = (f64, f64, Vec<f64>);
+    type Output = Timing;
     fn run<A: Agent<B>>(self, mut agent: A) -> crate::Result<Self::Output> {
         let device = agent.device().clone();
         for i in 0..self.args.warmup {
@@ -83,15 +106,35 @@ impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
         sync()?;
         let first = self.started.elapsed().as_secs_f64();
         let mut times = Vec::with_capacity(self.args.steps);
+        let mut enqueue = Vec::with_capacity(self.args.steps);
         for _ in 0..self.args.steps {
             let t = Instant::now();
             agent.update(&self.batch)?;
+            enqueue.push(t.elapsed().as_secs_f64() * 1e3);
             sync()?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let mut sorted = times.clone();
-        sorted.sort_by(f64::total_cmp);
-        Ok((sorted[sorted.len() / 2], first, times))
+        let mut phases: Vec<(&'static str, Vec<f64>)> = Vec::new();
+        if self.args.phases {
+            crate::profile::set_enabled(true);
+            for _ in 0..self.args.steps {
+                crate::profile::start::<B>(&device);
+                agent.update(&self.batch)?;
+                for (name, ms) in crate::profile::take() {
+                    match phases.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, v)) => v.push(ms),
+                        None => phases.push((name, vec![ms])),
+                    }
+                }
+            }
+            crate::profile::set_enabled(false);
+        }
+        Ok(Timing {
+            times,
+            enqueue,
+            first,
+            phases: phases.iter().map(|(n, v)| (*n, median(v))).collect(),
+        })
     }
 }
 
@@ -101,7 +144,7 @@ fn time_update<B: AutodiffBackend>(
     s: &Shapes,
     l: usize,
     device: &B::Device,
-) -> crate::Result<(f64, f64, Vec<f64>)> {
+) -> crate::Result<Timing> {
     let cfg = TrainConfig {
         agent: method.agent,
         memory: method.memory,
@@ -170,27 +213,37 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         other => return Err(format!("unknown preset `{other}`; presets: paper, small").into()),
     };
     for &l in &args.window {
-        let (median, first, times, fused) = crate::with_backend!(args.backend, |Bk, device| {
+        let (t, fused, fused_optim) = crate::with_backend!(args.backend, |Bk, device| {
             time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
-                .map(|(m, f, t)| {
+                .map(|t| {
                     (
-                        m,
-                        f,
                         t,
                         gru_fused::available::<Bk>() && gru_fused::enabled(),
+                        optim::available::<Bk>() && optim::enabled(),
                     )
                 })
                 .map_err(Box::<dyn std::error::Error>::from)
         })?;
+        let phases = t
+            .phases
+            .iter()
+            .map(|(n, ms)| format!("\"{n}\": {ms:.2}"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let kind = |on: bool| if on { "fused" } else { "generic" };
         println!(
-            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"median_ms\": {median:.2}, \"first_s\": {first:.1}, \"min_ms\": {:.2}, \"steps\": {}}}",
+            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"optim\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
             args.agent,
             args.preset,
             args.gru_layers,
             args.backend,
-            if fused { "fused" } else { "generic" },
-            times.iter().cloned().fold(f64::INFINITY, f64::min),
-            times.len()
+            kind(fused),
+            kind(fused_optim),
+            median(&t.times),
+            median(&t.enqueue),
+            t.first,
+            t.times.iter().cloned().fold(f64::INFINITY, f64::min),
+            t.times.len()
         );
     }
     Ok(0)

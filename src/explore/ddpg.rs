@@ -21,12 +21,12 @@
 use super::init::orthogonal_linear;
 use super::rnd::to_vec;
 use crate::fp::polyak::polyak;
+use crate::optim::Adam;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{AutodiffModule, Module};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear};
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, GradientsParams, Optimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{ElementConversion, Tensor, TensorData};
@@ -237,8 +237,8 @@ pub struct Ddpg<B: AutodiffBackend> {
     actor: Actor<B>,
     critic: Critic<B>,
     critic_target: Critic<B::InnerBackend>,
-    opt_actor: OptimizerAdaptor<Adam, Actor<B>, B>,
-    opt_critic: OptimizerAdaptor<Adam, Critic<B>, B>,
+    opt_actor: Adam<B>,
+    opt_critic: Adam<B>,
     updates: u64,
 }
 

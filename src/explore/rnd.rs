@@ -15,12 +15,12 @@
 //!    ([`RunningVar`]) and `r_int(s) = rnd_scale · e(s) / (√Var + 1e-8)` ([`Rnd::update`]).
 
 use super::init::orthogonal_linear;
+use crate::optim::Adam;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{AutodiffModule, Module};
 use burn::nn::Linear;
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, GradientsParams, Optimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{ElementConversion, Tensor};
@@ -191,7 +191,7 @@ pub struct Rnd<B: AutodiffBackend> {
     config: RndNetConfig,
     predictor: RndNet<B>,
     target: RndNet<B::InnerBackend>,
-    opt: OptimizerAdaptor<Adam, RndNet<B>, B>,
+    opt: Adam<B>,
     rms: RunningVar,
 }
 

@@ -26,11 +26,12 @@ use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
 use crate::memory::{AnyState, MemoryConfig};
+use crate::optim::Adam;
+use crate::profile;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{AutodiffModule, Module};
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, GradientsParams, Optimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Int, Tensor, TensorData};
@@ -292,8 +293,8 @@ pub struct Fb<B: AutodiffBackend> {
     nets: FbNets<B>,
     target: FbNets<B::InnerBackend>,
     actor: Option<ActorNet<B>>,
-    opt_fb: OptimizerAdaptor<Adam, FbNets<B>, B>,
-    opt_actor: Option<OptimizerAdaptor<Adam, ActorNet<B>, B>>,
+    opt_fb: Adam<B>,
+    opt_actor: Option<Adam<B>>,
     device: B::Device,
     rng: ChaCha8Rng,
 }
@@ -429,6 +430,8 @@ impl<B: AutodiffBackend> Fb<B> {
             .matmul(b_bar.clone().transpose())
             .min_pair(f2_bar.matmul(b_bar.transpose()));
         let m_bar = Tensor::<B, 2>::from_inner(m_bar);
+        let dev = batch.discounts.device();
+        profile::mark::<B>(&dev, "target");
 
         // F/B step.
         let x = pairs(batch.observations.clone(), batch.actions.clone());
@@ -444,8 +447,11 @@ impl<B: AutodiffBackend> Fb<B> {
         let l_fb = t1.offdiag.clone() - t1.diag.clone() + t2.offdiag.clone() - t2.diag.clone();
         let l_ortho = ortho_loss(b);
         let loss = l_fb.clone() + l_ortho.clone().mul_scalar(cfg.ortho_coef);
+        profile::mark::<B>(&dev, "fb.forward");
         let grads = GradientsParams::from_grads(loss.backward(), &self.nets);
+        profile::mark::<B>(&dev, "fb.backward");
         self.nets = self.opt_fb.step(cfg.lr_fb, self.nets.clone(), grads);
+        profile::mark::<B>(&dev, "fb.adam");
 
         let mut metrics = vec![
             ("fb/loss", l_fb.inner()),
@@ -469,12 +475,16 @@ impl<B: AutodiffBackend> Fb<B> {
             let (q1, q2) = self.nets.f.forward(x_a, first_next, last_next, z.clone())?;
             let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
             let l_pi = q.mean().neg();
+            profile::mark::<B>(&dev, "actor.forward");
             let grads = GradientsParams::from_grads(l_pi.backward(), &actor);
+            profile::mark::<B>(&dev, "actor.backward");
             self.actor = Some(opt.step(cfg.lr_actor, actor, grads));
+            profile::mark::<B>(&dev, "actor.adam");
             metrics.push(("actor/loss", l_pi.inner()));
         }
 
         self.target = polyak::<B, FbNets<B>>(self.target.clone(), &self.nets, cfg.tau);
+        profile::mark::<B>(&dev, "polyak");
         Ok(Metrics(metrics))
     }
 }

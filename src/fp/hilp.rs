@@ -48,11 +48,11 @@ use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
 use crate::memory::{AnyState, MemoryConfig};
+use crate::optim::Adam;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{AutodiffModule, Module, Param};
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, GradientsParams, Optimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::softmax;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Int, Tensor, TensorData};
@@ -257,9 +257,9 @@ pub struct Hilp<B: AutodiffBackend> {
     psi: ForwardNet<B>,
     psi_target: ForwardNet<B::InnerBackend>,
     actor: Option<ActorNet<B>>,
-    opt_phi: OptimizerAdaptor<Adam, PhiPair<B>, B>,
-    opt_psi: OptimizerAdaptor<Adam, ForwardNet<B>, B>,
-    opt_actor: Option<OptimizerAdaptor<Adam, ActorNet<B>, B>>,
+    opt_phi: Adam<B>,
+    opt_psi: Adam<B>,
+    opt_actor: Option<Adam<B>>,
     device: B::Device,
     rng: ChaCha8Rng,
 }

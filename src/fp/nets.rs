@@ -4,15 +4,14 @@
 //! biases `U(±1/√fan_in)`) is PyTorch's default, which the authors used (§1); no orthogonal init.
 
 use burn::config::Config;
-use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::optim::AdamConfig;
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
 
 use super::losses::sphere_normalize;
+use crate::optim::AdamConfig;
 
 /// `Pre(in → w)`: Linear(in, w) → LayerNorm(w) → tanh → Linear(w, w) → ReLU — the paper's
 /// "LayerNorm + tanh in the first layer" preprocessor.
@@ -213,9 +212,7 @@ pub fn smoothed_sample<B: Backend>(mu: Tensor<B, 2>, sigma: f64, clip: f64) -> T
 /// The Adam every agent uses (`algorithms.md` §1: β = (0.9, 0.999), eps 1e-8, no weight decay),
 /// with the element-wise gradient clamp `±v` when `grad_clamp = Some(v)` (§13.1).
 pub fn adam(grad_clamp: Option<f32>) -> AdamConfig {
-    let c = AdamConfig::new().with_epsilon(1e-8);
-    match grad_clamp {
-        Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
-        None => c,
-    }
+    AdamConfig::new()
+        .with_epsilon(1e-8)
+        .with_grad_clamp(grad_clamp)
 }

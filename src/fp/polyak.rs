@@ -6,21 +6,22 @@
 //! order pairs their parameters.
 
 use burn::module::{AutodiffModule, Module, ModuleMapper, ModuleVisitor, Param};
-use burn::tensor::Tensor;
 use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::ops::FloatTensor;
+use burn::tensor::{Tensor, TensorPrimitive};
 
-struct CollectInner<B: AutodiffBackend>(Vec<Tensor<B::InnerBackend, 1>>);
+/// The online parameters' inner tensors, rank-erased (no reshape: a reshape of a row-padded
+/// GPU tensor would cost a copy).
+struct CollectInner<B: AutodiffBackend>(Vec<FloatTensor<B::InnerBackend>>);
 
 impl<B: AutodiffBackend> ModuleVisitor<B> for CollectInner<B> {
     fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
-        let t = p.val().inner();
-        let n = t.shape().num_elements();
-        self.0.push(t.reshape([n]));
+        self.0.push(p.val().inner().into_primitive().tensor());
     }
 }
 
 struct Blend<B: Backend> {
-    src: std::vec::IntoIter<Tensor<B, 1>>,
+    src: std::vec::IntoIter<FloatTensor<B>>,
     tau: f64,
     mismatch: bool,
 }
@@ -31,14 +32,18 @@ impl<B: Backend> ModuleMapper<B> for Blend<B> {
             self.mismatch = true;
             return p;
         };
+        let src: Tensor<B, D> = Tensor::from_primitive(TensorPrimitive::Float(src));
         let tau = self.tau;
-        p.map(|t| {
-            let dims = t.dims();
-            if src.dims()[0] != t.shape().num_elements() {
+        let mut mismatch = false;
+        let p = p.map(|t| {
+            if src.shape() != t.shape() {
+                mismatch = true;
                 return t;
             }
-            t.mul_scalar(1.0 - tau) + src.reshape(dims).mul_scalar(tau)
-        })
+            crate::optim::blend(t, src, tau)
+        });
+        self.mismatch |= mismatch;
+        p
     }
 }
 

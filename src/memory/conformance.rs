@@ -50,7 +50,13 @@ pub struct CheckReport {
 }
 
 impl CheckReport {
-    fn diff(check: &str, model: &str, max_abs_diff: f32, tolerance: f32, detail: String) -> Self {
+    pub(crate) fn diff(
+        check: &str,
+        model: &str,
+        max_abs_diff: f32,
+        tolerance: f32,
+        detail: String,
+    ) -> Self {
         CheckReport {
             check: check.into(),
             model: model.into(),
@@ -834,10 +840,13 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
     run_all_with::<B>(device, tol, None, &mut |_| {})
 }
 
-/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru` (the fused-kernel check)
-/// and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
+/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru` and `fused-optim` (the
+/// fused-kernel checks of the GRU and of [`crate::optim`]) and every [`tiny_cases`] name
+/// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
-    std::iter::once("fused-gru".to_string())
+    ["fused-gru", "fused-optim"]
+        .into_iter()
+        .map(String::from)
         .chain(tiny_cases().into_iter().map(|c| c.name))
         .collect()
 }
@@ -880,6 +889,11 @@ pub fn run_all_with<B: AutodiffBackend>(
     if selected("fused-gru") {
         out = check_fused_gru::<B>(device, tol)?;
         out.iter().for_each(&mut *on_report);
+    }
+    if selected("fused-optim") {
+        let optim = crate::optim::check_fused::<B>(device, tol)?;
+        optim.iter().for_each(&mut *on_report);
+        out.extend(optim);
     }
     for case in tiny_cases().into_iter().filter(|c| selected(&c.name)) {
         let model = case.config.init::<B>(device)?;

@@ -20,22 +20,16 @@
 //! on CUDA); only the element-wise work is custom. A persistent kernel that keeps `W_hh` on chip across steps is
 //! the next step of the CUDA-speed work.
 
-use std::any::Any;
-use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU8, Ordering};
-
 use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
+
+use crate::cube::Switch;
 
 /// Inputs of one layer's recurrence: `gi: [L, N, 3H]` (time-major `x W_ih + b_ih`),
 /// `h0: [N, H]`, `w_hh: [H, 3H]`, `b_hh: [3H]`.
 pub(crate) type Inputs<B> = (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 2>, Tensor<B, 1>);
 
-const UNSET: u8 = 0;
-const ON: u8 = 1;
-const OFF: u8 = 2;
-static SWITCH: AtomicU8 = AtomicU8::new(UNSET);
-static ENV: OnceLock<bool> = OnceLock::new();
+static SWITCH: Switch = Switch::new("FPMEM_GRU_KERNEL");
 
 /// Turns the fused GRU kernels on or off for the whole process. Default: **on** unless the
 /// environment has `FPMEM_GRU_KERNEL=generic` (or `off`). The fused ≡ generic check passes on
@@ -43,31 +37,17 @@ static ENV: OnceLock<bool> = OnceLock::new();
 /// ≤ 8.3e-5 relative, with TF32 matmuls; BENCHMARKS.md). Off, every backend runs the generic
 /// GRU.
 pub fn set_enabled(enabled: bool) {
-    SWITCH.store(if enabled { ON } else { OFF }, Ordering::Relaxed);
+    SWITCH.set(enabled);
 }
 
 /// Whether the fused GRU kernels are used on the backends that have them.
 pub fn enabled() -> bool {
-    match SWITCH.load(Ordering::Relaxed) {
-        ON => true,
-        OFF => false,
-        _ => *ENV.get_or_init(|| {
-            !std::env::var("FPMEM_GRU_KERNEL")
-                .is_ok_and(|v| v.eq_ignore_ascii_case("generic") || v.eq_ignore_ascii_case("off"))
-        }),
-    }
+    SWITCH.get()
 }
 
 /// Whether backend `B` has the fused recurrence (independent of [`enabled`]).
 pub fn available<B: Backend>() -> bool {
-    #[cfg(any(feature = "cuda", feature = "wgpu"))]
-    {
-        imp::has::<B>()
-    }
-    #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
-    {
-        false
-    }
+    crate::cube::is_raw_cube::<B>()
 }
 
 /// Runs the recurrence of one layer with the fused kernels if `B` has them and they are
@@ -86,22 +66,15 @@ pub(crate) fn try_recurrence<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 
     }
 }
 
-/// `a` as a `T` when `A` and `T` are the same type, else `a` back.
-#[allow(dead_code)]
-fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
-    let boxed: Box<dyn Any> = Box::new(a);
-    match boxed.downcast::<T>() {
-        Ok(t) => Ok(*t),
-        Err(back) => Err(*back
-            .downcast::<A>()
-            .unwrap_or_else(|_| unreachable!("a box holds the type it was made from"))),
-    }
-}
-
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
     use super::super::gru_kernel::{gru_step_backward, gru_step_forward};
-    use super::{Inputs, cast};
+    use super::Inputs;
+    #[cfg(feature = "cuda")]
+    use crate::cube::CudaRaw;
+    #[cfg(feature = "wgpu")]
+    use crate::cube::WgpuRaw;
+    use crate::cube::{cast, elementwise_dims};
     use burn::backend::Autodiff;
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::{CheckpointStrategy, NoCheckpointing};
@@ -112,27 +85,6 @@ mod imp {
     use burn::tensor::{Tensor, TensorPrimitive};
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
-    use cubecl::{CubeDim, calculate_cube_count_elemwise};
-    use std::any::TypeId;
-
-    #[cfg(feature = "cuda")]
-    type CudaRaw = CubeBackend<cubecl::cuda::CudaRuntime, f32, i32, u8>;
-    #[cfg(feature = "wgpu")]
-    type WgpuRaw = CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
-
-    pub(super) fn has<B: Backend>() -> bool {
-        let id = TypeId::of::<B>();
-        #[cfg(feature = "cuda")]
-        if id == TypeId::of::<CudaRaw>() || id == TypeId::of::<Autodiff<CudaRaw>>() {
-            return true;
-        }
-        #[cfg(feature = "wgpu")]
-        if id == TypeId::of::<WgpuRaw>() || id == TypeId::of::<Autodiff<WgpuRaw>>() {
-            return true;
-        }
-        let _ = id;
-        false
-    }
 
     pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 3>, Inputs<B>> {
         #[cfg(feature = "cuda")]
@@ -205,14 +157,6 @@ mod imp {
     );
     pub(super) type Grads<B> = State<B>;
 
-    fn launch_dims<R: CubeRuntime>(
-        client: &cubecl::client::ComputeClient<R>,
-        n: usize,
-    ) -> (cubecl::CubeCount, CubeDim) {
-        let dim = CubeDim::new(client, n);
-        (calculate_cube_count_elemwise(client, n, dim), dim)
-    }
-
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
         for CubeBackend<R, F, I, BT>
     {
@@ -230,7 +174,7 @@ mod imp {
             let out: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, h], &device));
             let saved: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 4 * h], &device));
             let client = out.client.clone();
-            let (count, dim) = launch_dims(&client, n * h);
+            let (count, dim) = elementwise_dims(&client, n * h);
             let mut h_prev: Tensor<Self, 2> = wrap(h0.clone());
             for t in 0..l {
                 let gh: CubeTensor<R> = prim(h_prev.matmul(w_hh.clone()));
@@ -265,7 +209,7 @@ mod imp {
             let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
             let client = out.client.clone();
-            let (count, dim) = launch_dims(&client, n * h);
+            let (count, dim) = elementwise_dims(&client, n * h);
             let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());
             let mut m: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
             for t in (0..l).rev() {

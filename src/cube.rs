@@ -1,0 +1,107 @@
+//! Where fpmem's own CubeCL kernels run, and how generic code reaches them.
+//!
+//! fpmem's kernels (the fused GRU recurrence of [`crate::memory::gru_fused`], the fused Adam
+//! step and Polyak blend of [`crate::optim`]) are written for Burn's CubeCL backend without
+//! op fusion, `CubeBackend<R, f32, I, BT>`: `fpmem --backend cuda` and, in builds with the
+//! `wgpu` feature, `--backend wgpu` (which CI runs on Mesa's CPU Vulkan driver). Code that is
+//! generic over `B: Backend` reaches them by comparing types at run time: [`cast`] moves a
+//! value of type `A` into `T` when the two are the same type. Every other backend (ndarray,
+//! Burn's fusion backends) takes the generic path, which stays the reference the tests compare
+//! the kernels against.
+//!
+//! Each fast path has an on/off [`Switch`] read once from an environment variable.
+
+use std::any::Any;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+/// `a` as a `T` when `A` and `T` are the same type, else `a` back.
+pub(crate) fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
+    let boxed: Box<dyn Any> = Box::new(a);
+    match boxed.downcast::<T>() {
+        Ok(t) => Ok(*t),
+        Err(back) => Err(*back
+            .downcast::<A>()
+            .unwrap_or_else(|_| unreachable!("a box holds the type it was made from"))),
+    }
+}
+
+/// Burn's CubeCL CUDA backend without fusion (what `--backend cuda` runs).
+#[cfg(feature = "cuda")]
+pub(crate) type CudaRaw = burn_cubecl::CubeBackend<cubecl::cuda::CudaRuntime, f32, i32, u8>;
+/// Burn's CubeCL WGPU backend without fusion (what `--backend wgpu` runs).
+#[cfg(feature = "wgpu")]
+pub(crate) type WgpuRaw = burn_cubecl::CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
+
+/// Whether `B` is one of the raw CubeCL backends above, with or without `Autodiff`.
+pub(crate) fn is_raw_cube<B: burn::tensor::backend::Backend>() -> bool {
+    #[allow(unused_imports)]
+    use burn::backend::Autodiff;
+    #[allow(unused_imports)]
+    use std::any::TypeId;
+    #[cfg(feature = "cuda")]
+    if TypeId::of::<B>() == TypeId::of::<CudaRaw>()
+        || TypeId::of::<B>() == TypeId::of::<Autodiff<CudaRaw>>()
+    {
+        return true;
+    }
+    #[cfg(feature = "wgpu")]
+    if TypeId::of::<B>() == TypeId::of::<WgpuRaw>()
+        || TypeId::of::<B>() == TypeId::of::<Autodiff<WgpuRaw>>()
+    {
+        return true;
+    }
+    false
+}
+
+/// Cube count and cube size of an element-wise launch over `n` threads.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+pub(crate) fn elementwise_dims<R: burn_cubecl::CubeRuntime>(
+    client: &cubecl::client::ComputeClient<R>,
+    n: usize,
+) -> (cubecl::CubeCount, cubecl::CubeDim) {
+    let dim = cubecl::CubeDim::new(client, n);
+    (cubecl::calculate_cube_count_elemwise(client, n, dim), dim)
+}
+
+/// A process-wide on/off switch of one fast path: on unless the environment variable `env`
+/// is `generic` or `off` (read once), or until [`Switch::set`] overrides it.
+pub(crate) struct Switch {
+    env: &'static str,
+    state: AtomicU8,
+    from_env: OnceLock<bool>,
+}
+
+const UNSET: u8 = 0;
+const ON: u8 = 1;
+const OFF: u8 = 2;
+
+impl Switch {
+    /// A switch read from `env`.
+    pub(crate) const fn new(env: &'static str) -> Self {
+        Switch {
+            env,
+            state: AtomicU8::new(UNSET),
+            from_env: OnceLock::new(),
+        }
+    }
+
+    /// Overrides the environment for the whole process.
+    pub(crate) fn set(&self, on: bool) {
+        self.state
+            .store(if on { ON } else { OFF }, Ordering::Relaxed);
+    }
+
+    /// Whether the fast path is on.
+    pub(crate) fn get(&self) -> bool {
+        match self.state.load(Ordering::Relaxed) {
+            ON => true,
+            OFF => false,
+            _ => *self.from_env.get_or_init(|| {
+                !std::env::var(self.env).is_ok_and(|v| {
+                    v.eq_ignore_ascii_case("generic") || v.eq_ignore_ascii_case("off")
+                })
+            }),
+        }
+    }
+}

@@ -1,0 +1,141 @@
+//! fpmem's Adam: Burn's `Adam` arithmetic (β = (0.9, 0.999), bias-corrected, no weight decay)
+//! with the optional element-wise gradient clamp, one fused launch per parameter tensor on the
+//! raw CubeCL backends (see [`super`]).
+//!
+//! ```
+//! use burn::backend::{Autodiff, NdArray};
+//! use burn::nn::{Linear, LinearConfig};
+//! use burn::optim::GradientsParams;
+//! use burn::tensor::Tensor;
+//! use fpmem::optim::AdamConfig;
+//!
+//! type B = Autodiff<NdArray>;
+//! let device = Default::default();
+//! let model: Linear<B> = LinearConfig::new(3, 2).init(&device);
+//! let mut opt = AdamConfig::new().with_grad_clamp(Some(1.0)).init::<B>();
+//! let x = Tensor::<B, 2>::ones([4, 3], &device);
+//! let loss = model.forward(x).sum();
+//! let grads = GradientsParams::from_grads(loss.backward(), &model);
+//! let model = opt.step(1e-3, model, grads);
+//! assert_eq!(model.weight.val().dims(), [3, 2]);
+//! ```
+
+use std::collections::HashMap;
+
+use burn::config::Config;
+use burn::module::{AutodiffModule, ModuleMapper, Param, ParamId};
+use burn::optim::GradientsParams;
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::ops::FloatTensor;
+use burn::tensor::{Tensor, TensorPrimitive};
+
+use super::fused::{AdamScalars, adam_update};
+
+/// Configuration of [`Adam`].
+#[derive(Config, Debug)]
+pub struct AdamConfig {
+    /// β₁.
+    #[config(default = 0.9)]
+    pub beta_1: f32,
+    /// β₂.
+    #[config(default = 0.999)]
+    pub beta_2: f32,
+    /// ε (the spec's and PyTorch's 1e-8).
+    #[config(default = 1e-8)]
+    pub epsilon: f32,
+    /// Element-wise gradient clamp to `[−c, c]` before the step (`algorithms.md` §13.1).
+    pub grad_clamp: Option<f32>,
+}
+
+impl AdamConfig {
+    /// An optimiser with empty moments.
+    pub fn init<B: AutodiffBackend>(&self) -> Adam<B> {
+        Adam {
+            config: self.clone(),
+            moments: HashMap::new(),
+        }
+    }
+}
+
+/// One parameter's moments (rank-erased) and its step count.
+#[derive(Clone)]
+struct Moments<I: Backend> {
+    time: i32,
+    m: FloatTensor<I>,
+    v: FloatTensor<I>,
+}
+
+/// Adam over the float parameters of any module of backend `B`; moments live on the inner
+/// backend, keyed by parameter id. Not stored in checkpoints (the training loop restarts the
+/// moments on `--resume`; `src/train/mod.rs`).
+#[derive(Clone)]
+pub struct Adam<B: AutodiffBackend> {
+    config: AdamConfig,
+    moments: HashMap<ParamId, Moments<B::InnerBackend>>,
+}
+
+impl<B: AutodiffBackend> Adam<B> {
+    /// One step with learning rate `lr`: every parameter of `module` that has a gradient in
+    /// `grads` moves; the others are returned unchanged.
+    pub fn step<M: AutodiffModule<B>>(&mut self, lr: f64, module: M, grads: GradientsParams) -> M {
+        module.map(&mut Stepper {
+            config: &self.config,
+            moments: &mut self.moments,
+            grads,
+            lr,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AdamConfig {
+        &self.config
+    }
+}
+
+struct Stepper<'a, I: Backend> {
+    config: &'a AdamConfig,
+    moments: &'a mut HashMap<ParamId, Moments<I>>,
+    grads: GradientsParams,
+    lr: f64,
+}
+
+fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
+    Tensor::from_primitive(TensorPrimitive::Float(p))
+}
+
+impl<B: AutodiffBackend> ModuleMapper<B> for Stepper<'_, B::InnerBackend> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(grad) = self.grads.remove::<B::InnerBackend, D>(id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let require_grad = tensor.is_require_grad();
+        let prev = self.moments.remove(&id);
+        let time = prev.as_ref().map_or(1, |m| m.time + 1);
+        let c = self.config;
+        let bc2_sqrt = (1.0 - c.beta_2.powi(time)).sqrt();
+        let scalars = AdamScalars {
+            clamp: c.grad_clamp,
+            beta_1: c.beta_1,
+            beta_2: c.beta_2,
+            factor: bc2_sqrt / (1.0 - c.beta_1.powi(time)),
+            eps_term: c.epsilon * bc2_sqrt,
+            lr: self.lr,
+        };
+        let moments = prev.map(|m| (wrap::<B::InnerBackend, D>(m.m), wrap(m.v)));
+        let (p, m, v) = adam_update((tensor.inner(), grad, moments), &scalars);
+        self.moments.insert(
+            id,
+            Moments {
+                time,
+                m: m.into_primitive().tensor(),
+                v: v.into_primitive().tensor(),
+            },
+        );
+        let mut p = Tensor::from_inner(p);
+        if require_grad {
+            p = p.require_grad();
+        }
+        Param::from_mapped_value(id, p, mapper)
+    }
+}

@@ -1,0 +1,23 @@
+//! Optimisation steps with fused kernels: fpmem's [`Adam`] (with the element-wise gradient
+//! clamp of `algorithms.md` §13.1) and the Polyak [`blend`] of target networks.
+//!
+//! Burn's `OptimizerAdaptor<Adam>` issues about 18 tensor operations per parameter tensor and
+//! step (4 for the clamp, 7 for the moments, 4 for the update, 2 for the parameter, plus the
+//! bias corrections), each a kernel launch on a GPU; one FB-M update steps ≈ 60 parameter
+//! tensors in two optimisers, so ≈ 1,100 launches, and the Polyak average of F̄ and B̄ adds 3 per
+//! tensor. On the raw CubeCL backends (see [`crate::cube`]) each parameter's step here is **one
+//! launch** (the kernels `adam_step` and `blend` of `src/optim/kernel.rs`). Elsewhere (ndarray,
+//! Burn's fusion backends) the same arithmetic runs as tensor operations in Burn's order, so on
+//! ndarray the result is bit-identical to Burn's `Adam` (tested).
+//!
+//! `FPMEM_FUSED_OPTIM=generic` (or [`set_enabled`]) switches the kernels off.
+
+mod adam;
+mod check;
+mod fused;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod kernel;
+
+pub use adam::{Adam, AdamConfig};
+pub use check::check_fused;
+pub use fused::{available, blend, enabled, set_enabled};

@@ -1,0 +1,98 @@
+//! fpmem's Adam (`fpmem::optim`): on ndarray bit-identical to Burn's `Adam` with value
+//! clipping (the arithmetic the agents used before), parameters without a gradient untouched;
+//! with `--features wgpu`, the fused kernels ≡ the generic arithmetic on WGPU/llvmpipe (the
+//! check `fpmem selftest --only fused-optim` runs on CUDA).
+
+use burn::backend::{Autodiff, NdArray};
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::optim::{GradientsParams, Optimizer};
+use burn::tensor::backend::Backend;
+use burn::tensor::{Distribution, Tensor};
+use fpmem::optim::AdamConfig;
+
+type A = Autodiff<NdArray>;
+
+#[derive(Module, Debug)]
+struct Net<B: Backend> {
+    a: Linear<B>,
+    b: Linear<B>,
+    unused: Linear<B>,
+}
+
+fn net(device: &burn::tensor::Device<A>) -> Net<A> {
+    Net {
+        a: LinearConfig::new(4, 6).init(device),
+        b: LinearConfig::new(6, 2).init(device),
+        unused: LinearConfig::new(3, 3).init(device),
+    }
+}
+
+fn loss(n: &Net<A>, x: Tensor<A, 2>) -> Tensor<A, 1> {
+    n.b.forward(n.a.forward(x).tanh()).powf_scalar(2.0).sum()
+}
+
+fn values(n: &Net<A>) -> Vec<Vec<f32>> {
+    [n.a.weight.val(), n.b.weight.val(), n.unused.weight.val()]
+        .into_iter()
+        .map(|t| t.into_data().to_vec::<f32>().unwrap())
+        .chain([&n.a.bias, &n.b.bias, &n.unused.bias].into_iter().map(|b| {
+            b.as_ref()
+                .unwrap()
+                .val()
+                .into_data()
+                .to_vec::<f32>()
+                .unwrap()
+        }))
+        .collect()
+}
+
+#[test]
+fn adam_is_bit_identical_to_burns_on_ndarray() {
+    let device = Default::default();
+    A::seed(&device, 11);
+    let start = net(&device);
+    // Burn initialises parameters lazily, per clone: draw them once before cloning.
+    let _ = values(&start);
+    let x = Tensor::<A, 2>::random([8, 4], Distribution::Normal(0.0, 1.0), &device);
+    for clamp in [None, Some(0.05f32)] {
+        let mut ours = AdamConfig::new().with_grad_clamp(clamp).init::<A>();
+        let mut burns = {
+            let c = burn::optim::AdamConfig::new().with_epsilon(1e-8);
+            match clamp {
+                Some(v) => c.with_grad_clipping(Some(GradientClippingConfig::Value(v))),
+                None => c,
+            }
+        }
+        .init::<A, Net<A>>();
+        let (mut n1, mut n2) = (start.clone(), start.clone());
+        for step in 0..4 {
+            let g1 = GradientsParams::from_grads(loss(&n1, x.clone()).backward(), &n1);
+            n1 = ours.step(3e-2, n1, g1);
+            let g2 = GradientsParams::from_grads(loss(&n2, x.clone()).backward(), &n2);
+            n2 = burns.step(3e-2, n2, g2);
+            assert_eq!(values(&n1), values(&n2), "clamp {clamp:?}, step {step}");
+        }
+        let (v0, v1) = (values(&start), values(&n1));
+        assert_ne!(v0[0], v1[0], "a parameter with a gradient moved");
+        assert_eq!(v0[2], v1[2], "a parameter without a gradient stays");
+        assert_eq!(v0[5], v1[5]);
+    }
+}
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_optimiser_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type Ad = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    assert!(fpmem::optim::available::<Ad>());
+    Ad::seed(&device, 5);
+    let reports = fpmem::optim::check_fused::<Ad>(&device, 1e-5).unwrap();
+    for r in &reports {
+        println!("{r}");
+    }
+    assert_eq!(reports.len(), 2, "adam and blend");
+    assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+}
