@@ -16,6 +16,7 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU8, Ordering};
 
 /// `a` as a `T` when `A` and `T` are the same type, else `a` back.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
     let boxed: Box<dyn Any> = Box::new(a);
     match boxed.downcast::<T>() {

@@ -21,6 +21,19 @@ use std::time::Instant;
 pub enum BenchCommand {
     /// Time one learning step of an agent.
     Update(UpdateArgs),
+    /// Time single tensor operations (what one launch and one matmul cost on a backend).
+    Ops(OpsArgs),
+}
+
+/// Arguments of `fpmem bench ops`.
+#[derive(Debug, Args)]
+pub struct OpsArgs {
+    /// Repetitions of each operation between two device syncs.
+    #[arg(long, default_value_t = 200)]
+    pub reps: usize,
+    /// Backend.
+    #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
+    pub backend: BackendKind,
 }
 
 /// Arguments of `fpmem bench update`.
@@ -189,9 +202,97 @@ fn time_update<B: AutodiffBackend>(
     train::with_agent::<B, _>(&cfg, widths, device, 0, task)
 }
 
+/// Microseconds per call of `op` (mean over `reps` calls between two syncs, best of 3 rounds,
+/// after one warm-up round).
+fn per_call<B: burn::tensor::backend::Backend>(
+    device: &B::Device,
+    reps: usize,
+    mut op: impl FnMut(),
+) -> crate::Result<f64> {
+    let sync =
+        || B::sync(device).map_err(|e| crate::Error::BadInput(format!("device sync: {e:?}")));
+    let mut best = f64::INFINITY;
+    for round in 0..4 {
+        sync()?;
+        let t = Instant::now();
+        for _ in 0..reps {
+            op();
+        }
+        sync()?;
+        if round > 0 {
+            best = best.min(t.elapsed().as_secs_f64() * 1e6 / reps as f64);
+        }
+    }
+    Ok(best)
+}
+
+/// `fpmem bench ops` on backend `B`: one JSON line per operation.
+fn time_ops<B: burn::tensor::backend::Backend>(
+    args: &OpsArgs,
+    device: &B::Device,
+) -> crate::Result<()> {
+    type Ad<B> = Autodiff<B>;
+    let reps = args.reps;
+    let u =
+        |shape: [usize; 2]| Tensor::<B, 2>::random(shape, Distribution::Uniform(-1.0, 1.0), device);
+    let line = |op: &str, shape: String, us: f64, flops: f64| {
+        let tflops = if flops > 0.0 { flops / us / 1e6 } else { 0.0 };
+        println!(
+            "{{\"op\": \"{op}\", \"shape\": \"{shape}\", \"backend\": \"{:?}\", \"us_per_call\": {us:.2}, \"tflops\": {tflops:.2}}}",
+            args.backend
+        );
+    };
+    for n in [1024usize, 512 * 512] {
+        let x = u([1, n]);
+        let us = per_call::<B>(device, reps, || {
+            let _ = x.clone().add_scalar(1.0);
+        })?;
+        line("add_scalar", format!("[{n}]"), us, 0.0);
+    }
+    {
+        let x = Tensor::<Ad<B>, 2>::from_inner(u([1, 1024])).require_grad();
+        let us = per_call::<B>(device, reps, || {
+            let _ = x.clone().add_scalar(1.0);
+        })?;
+        line("add_scalar (autodiff, tracked)", "[1024]".into(), us, 0.0);
+    }
+    let (a, b) = (u([512, 512]), u([512, 512]));
+    let us = per_call::<B>(device, reps, || {
+        let _ = a.clone() * b.clone();
+    })?;
+    line("mul", "[512, 512]".into(), us, 0.0);
+    for (m, k, n) in [
+        (512usize, 512usize, 1536usize),
+        (512, 1024, 1024),
+        (512, 1024, 50),
+        (16384, 21, 512),
+        (16384, 512, 1536),
+    ] {
+        let (a, b) = (u([m, k]), u([k, n]));
+        let us = per_call::<B>(device, reps.min(100), || {
+            let _ = a.clone().matmul(b.clone());
+        })?;
+        line(
+            "matmul",
+            format!("[{m}, {k}] x [{k}, {n}]"),
+            us,
+            2.0 * (m * k * n) as f64,
+        );
+    }
+    Ok(())
+}
+
 /// Runs a bench command.
 pub fn run(cmd: BenchCommand) -> CliResult {
-    let BenchCommand::Update(args) = cmd;
+    let args = match cmd {
+        BenchCommand::Update(args) => args,
+        BenchCommand::Ops(args) => {
+            crate::with_backend!(args.backend, |Bk, device| {
+                time_ops::<Bk>(&args, &device).map_err(Box::<dyn std::error::Error>::from)
+            })?;
+            return Ok(0);
+        }
+    };
     let method = Method::parse(&args.agent)?;
     let s = match args.preset.as_str() {
         "paper" => Shapes {
