@@ -15,9 +15,11 @@ use burn::tensor::backend::Backend;
 
 static ON: AtomicBool = AtomicBool::new(false);
 
+/// The last mark's time and the phases recorded since [`start`].
+type Marks = (Option<Instant>, Vec<(&'static str, f64)>);
+
 thread_local! {
-    static MARKS: RefCell<(Option<Instant>, Vec<(&'static str, f64)>)> =
-        const { RefCell::new((None, Vec::new())) };
+    static MARKS: RefCell<Marks> = const { RefCell::new((None, Vec::new())) };
 }
 
 /// Switches phase timing on or off for the whole process.

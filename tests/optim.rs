@@ -96,3 +96,19 @@ fn fused_optimiser_equals_generic_on_wgpu() {
     assert_eq!(reports.len(), 2, "adam and blend");
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_ln_tanh_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type Ad = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    assert!(fpmem::fp::ln_tanh::available::<Ad>());
+    Ad::seed(&device, 6);
+    let reports = fpmem::fp::ln_tanh::check_fused::<Ad>(&device, 1e-5).unwrap();
+    for r in &reports {
+        println!("{r}");
+    }
+    assert_eq!(reports.len(), 4, "two shapes × outputs, gradients");
+    assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+}

@@ -20,6 +20,9 @@ pub mod codec;
 pub mod encoder;
 pub mod fb;
 pub mod hilp;
+pub mod ln_tanh;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod ln_tanh_kernel;
 pub mod losses;
 pub mod nets;
 pub mod polyak;

@@ -10,6 +10,7 @@ use burn::tensor::activation::{relu, tanh};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
 
+use super::ln_tanh::ln_tanh;
 use super::losses::sphere_normalize;
 use crate::optim::AdamConfig;
 
@@ -37,7 +38,9 @@ impl PreConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Pre<B> {
         Pre {
             l1: LinearConfig::new(self.d_input, self.d_output).init(device),
-            norm: LayerNormConfig::new(self.d_output).init(device),
+            norm: LayerNormConfig::new(self.d_output)
+                .with_epsilon(super::ln_tanh::EPSILON)
+                .init(device),
             l2: LinearConfig::new(self.d_output, self.d_output).init(device),
         }
     }
@@ -46,7 +49,7 @@ impl PreConfig {
 impl<B: Backend> Pre<B> {
     /// `[..., in] → [..., w]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        relu(self.l2.forward(tanh(self.norm.forward(self.l1.forward(x)))))
+        relu(self.l2.forward(ln_tanh(&self.norm, self.l1.forward(x))))
     }
 }
 

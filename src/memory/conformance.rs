@@ -840,11 +840,12 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
     run_all_with::<B>(device, tol, None, &mut |_| {})
 }
 
-/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru` and `fused-optim` (the
-/// fused-kernel checks of the GRU and of [`crate::optim`]) and every [`tiny_cases`] name
+/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim` and
+/// `fused-ln` (the fused-kernel checks of the GRU, of [`crate::optim`] and of
+/// [`crate::fp::ln_tanh`]) and every [`tiny_cases`] name
 /// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
-    ["fused-gru", "fused-optim"]
+    ["fused-gru", "fused-optim", "fused-ln"]
         .into_iter()
         .map(String::from)
         .chain(tiny_cases().into_iter().map(|c| c.name))
@@ -894,6 +895,11 @@ pub fn run_all_with<B: AutodiffBackend>(
         let optim = crate::optim::check_fused::<B>(device, tol)?;
         optim.iter().for_each(&mut *on_report);
         out.extend(optim);
+    }
+    if selected("fused-ln") {
+        let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;
+        ln.iter().for_each(&mut *on_report);
+        out.extend(ln);
     }
     for case in tiny_cases().into_iter().filter(|c| selected(&c.name)) {
         let model = case.config.init::<B>(device)?;

@@ -141,8 +141,9 @@ mod imp {
         Tensor::from_primitive(TensorPrimitive::Float(p))
     }
 
-    /// Runs `f` on `Raw` when `B` is `Raw`; else gives `x` back.
-    fn on<B: Backend, Raw: Backend, X: 'static, XR: 'static, Y: 'static, YR: 'static>(
+    /// Runs `f` on `x` as an `XR` when `X` is `XR` (`f`'s result `YR` is then `Y`); else gives
+    /// `x` back.
+    fn on<X: 'static, XR: 'static, Y: 'static, YR: 'static>(
         x: X,
         f: impl FnOnce(XR) -> YR,
     ) -> Result<Y, X> {
@@ -155,16 +156,14 @@ mod imp {
         s: &AdamScalars,
     ) -> Result<Out<B, D>, AdamInputs<B, D>> {
         #[cfg(feature = "cuda")]
-        let inputs = match on::<B, CudaRaw, _, AdamInputs<CudaRaw, D>, Out<B, D>, _>(inputs, |x| {
-            adam_raw(x, s)
-        }) {
+        let inputs = match on::<_, AdamInputs<CudaRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s))
+        {
             Ok(out) => return Ok(out),
             Err(back) => back,
         };
         #[cfg(feature = "wgpu")]
-        let inputs = match on::<B, WgpuRaw, _, AdamInputs<WgpuRaw, D>, Out<B, D>, _>(inputs, |x| {
-            adam_raw(x, s)
-        }) {
+        let inputs = match on::<_, AdamInputs<WgpuRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s))
+        {
             Ok(out) => return Ok(out),
             Err(back) => back,
         };
@@ -176,23 +175,21 @@ mod imp {
         tau: f64,
     ) -> Result<Tensor<B, D>, (Tensor<B, D>, Tensor<B, D>)> {
         #[cfg(feature = "cuda")]
-        let pair =
-            match on::<B, CudaRaw, _, (Tensor<CudaRaw, D>, Tensor<CudaRaw, D>), Tensor<B, D>, _>(
-                pair,
-                |(a, b)| blend_raw(a, b, tau),
-            ) {
-                Ok(out) => return Ok(out),
-                Err(back) => back,
-            };
+        let pair = match on::<_, (Tensor<CudaRaw, D>, Tensor<CudaRaw, D>), Tensor<B, D>, _>(
+            pair,
+            |(a, b)| blend_raw(a, b, tau),
+        ) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
         #[cfg(feature = "wgpu")]
-        let pair =
-            match on::<B, WgpuRaw, _, (Tensor<WgpuRaw, D>, Tensor<WgpuRaw, D>), Tensor<B, D>, _>(
-                pair,
-                |(a, b)| blend_raw(a, b, tau),
-            ) {
-                Ok(out) => return Ok(out),
-                Err(back) => back,
-            };
+        let pair = match on::<_, (Tensor<WgpuRaw, D>, Tensor<WgpuRaw, D>), Tensor<B, D>, _>(
+            pair,
+            |(a, b)| blend_raw(a, b, tau),
+        ) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
         Err(pair)
     }
 

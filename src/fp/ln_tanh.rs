@@ -1,0 +1,340 @@
+//! `tanh(LayerNorm(x))`, the first layer's normalisation of [`super::nets::Pre`]
+//! (`algorithms.md` §3), as one fused operation on the raw CubeCL backends (see
+//! [`crate::cube`]): one launch forward and three backward (one row kernel of
+//! `ln_tanh_kernel.rs`, the two column sums for `dγ`, `dβ`) instead of Burn's ten forward
+//! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
+//! that backward. Elsewhere (and with `FPMEM_FUSED_LN=generic`) it is `tanh(norm.forward(x))`,
+//! the reference `tests/ln_tanh.rs` compares the kernels against.
+//!
+//! LayerNorm's ε is Burn's default, 1e-5 (what every `Pre` is built with; `LayerNorm` keeps
+//! its ε private).
+
+use burn::nn::LayerNorm;
+use burn::tensor::Tensor;
+use burn::tensor::activation::tanh;
+use burn::tensor::backend::Backend;
+
+use crate::cube::Switch;
+
+/// The ε of every [`super::nets::Pre`]'s LayerNorm (Burn's `LayerNormConfig` default).
+pub const EPSILON: f64 = 1e-5;
+
+static SWITCH: Switch = Switch::new("FPMEM_FUSED_LN");
+
+/// Turns the fused kernels on or off for the whole process (default on, unless the environment
+/// has `FPMEM_FUSED_LN=generic` or `off`).
+pub fn set_enabled(enabled: bool) {
+    SWITCH.set(enabled);
+}
+
+/// Whether the fused kernels are used on the backends that have them.
+pub fn enabled() -> bool {
+    SWITCH.get()
+}
+
+/// Whether backend `B` has the fused kernels (independent of [`enabled`]).
+pub fn available<B: Backend>() -> bool {
+    crate::cube::is_raw_cube::<B>()
+}
+
+/// `tanh(norm(x))` for `x: [..., W]` (`W` = the norm's width), fused where available.
+pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>) -> Tensor<B, D> {
+    if enabled() && available::<B>() {
+        if let Some(beta) = &norm.beta {
+            let dims = x.dims();
+            let w = dims[D - 1];
+            let rows = dims[..D - 1].iter().product::<usize>();
+            let x2 = x.clone().reshape([rows, w]);
+            #[cfg(any(feature = "cuda", feature = "wgpu"))]
+            if let Ok(y) = imp::dispatch((x2, norm.gamma.val(), beta.val())) {
+                return y.reshape(dims);
+            }
+            #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+            let _ = (x2, beta);
+        }
+    }
+    tanh(norm.forward(x))
+}
+
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod imp {
+    use super::super::ln_tanh_kernel::{ln_tanh_backward, ln_tanh_forward};
+    use super::EPSILON;
+    #[cfg(feature = "cuda")]
+    use crate::cube::CudaRaw;
+    #[cfg(feature = "wgpu")]
+    use crate::cube::WgpuRaw;
+    use crate::cube::{cast, elementwise_dims};
+    use burn::backend::Autodiff;
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::tensor::backend::Backend;
+    use burn::tensor::ops::FloatTensor;
+    use burn::tensor::{Tensor, TensorPrimitive};
+    use burn_cubecl::tensor::CubeTensor;
+    use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
+
+    /// `x: [R, W]`, `gamma`, `beta: [W]`.
+    pub(super) type Inputs<B> = (Tensor<B, 2>, Tensor<B, 1>, Tensor<B, 1>);
+
+    fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> FloatTensor<B> {
+        t.into_primitive().tensor()
+    }
+
+    fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
+        Tensor::from_primitive(TensorPrimitive::Float(p))
+    }
+
+    pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
+        #[cfg(feature = "cuda")]
+        let inputs = match try_on::<B, CudaRaw>(inputs) {
+            Ok(y) => return Ok(y),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let inputs = match try_on::<B, WgpuRaw>(inputs) {
+            Ok(y) => return Ok(y),
+            Err(back) => back,
+        };
+        Err(inputs)
+    }
+
+    fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
+        let inputs = match cast::<Inputs<B>, Inputs<Raw>>(inputs) {
+            Ok((x, g, b)) => {
+                let y = Raw::forward(prim(x), prim(g), prim(b)).0;
+                return Ok(cast::<Tensor<Raw, 2>, Tensor<B, 2>>(wrap(y))
+                    .unwrap_or_else(|_| unreachable!("B is Raw")));
+            }
+            Err(back) => back,
+        };
+        match cast::<Inputs<B>, Inputs<Autodiff<Raw>>>(inputs) {
+            Ok((x, g, b)) => {
+                let y = autodiff_op::<Raw>(prim(x), prim(g), prim(b));
+                Ok(cast::<Tensor<Autodiff<Raw>, 2>, Tensor<B, 2>>(wrap(y))
+                    .unwrap_or_else(|_| unreachable!("B is Autodiff<Raw>")))
+            }
+            Err(back) => Err(back),
+        }
+    }
+
+    /// What the backward pass keeps: `x`, `gamma`, `y`, `mean`, `rstd`.
+    type State<B> = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+    );
+
+    trait Fused: Backend {
+        /// → (`y`, `mean`, `rstd`).
+        fn forward(
+            x: FloatTensor<Self>,
+            gamma: FloatTensor<Self>,
+            beta: FloatTensor<Self>,
+        ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+        /// → (`dx`, `dgamma`, `dbeta`).
+        fn backward(
+            state: State<Self>,
+            dy: FloatTensor<Self>,
+        ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    }
+
+    impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
+        for CubeBackend<R, F, I, BT>
+    {
+        fn forward(
+            x: CubeTensor<R>,
+            gamma: CubeTensor<R>,
+            beta: CubeTensor<R>,
+        ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
+            let xv: Tensor<Self, 2> = wrap(x.clone());
+            let [rows, w] = xv.dims();
+            let device = xv.device();
+            let y: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([rows, w], &device));
+            let mean: CubeTensor<R> = prim(Tensor::<Self, 1>::empty([rows], &device));
+            let rstd: CubeTensor<R> = prim(Tensor::<Self, 1>::empty([rows], &device));
+            let client = x.client.clone();
+            let (count, dim) = elementwise_dims(&client, rows);
+            ln_tanh_forward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                x.into_tensor_arg(),
+                gamma.into_tensor_arg(),
+                beta.into_tensor_arg(),
+                y.clone().into_tensor_arg(),
+                mean.clone().into_tensor_arg(),
+                rstd.clone().into_tensor_arg(),
+                rows,
+                w,
+                EPSILON as f32,
+            );
+            (y, mean, rstd)
+        }
+
+        fn backward(
+            (x, gamma, y, mean, rstd): State<Self>,
+            dy: CubeTensor<R>,
+        ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
+            let xv: Tensor<Self, 2> = wrap(x.clone());
+            let [rows, w] = xv.dims();
+            let device = xv.device();
+            let empty = || prim::<Self, 2>(Tensor::<Self, 2>::empty([rows, w], &device));
+            let (dx, du, dux): (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) =
+                (empty(), empty(), empty());
+            let client = x.client.clone();
+            let (count, dim) = elementwise_dims(&client, rows);
+            ln_tanh_backward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                x.into_tensor_arg(),
+                gamma.into_tensor_arg(),
+                y.into_tensor_arg(),
+                mean.into_tensor_arg(),
+                rstd.into_tensor_arg(),
+                dy.into_tensor_arg(),
+                dx.clone().into_tensor_arg(),
+                du.clone().into_tensor_arg(),
+                dux.clone().into_tensor_arg(),
+                rows,
+                w,
+            );
+            let dgamma = wrap::<Self, 2>(dux).sum_dim(0).reshape([w]);
+            let dbeta = wrap::<Self, 2>(du).sum_dim(0).reshape([w]);
+            (dx, prim(dgamma), prim(dbeta))
+        }
+    }
+
+    #[derive(Debug)]
+    struct LnTanhBackward;
+
+    impl<B: Fused> Backward<B, 3> for LnTanhBackward {
+        type State = State<B>;
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 3>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let [n_x, n_g, n_b] = ops.parents;
+            let dy = grads.consume::<B>(&ops.node);
+            let (dx, dg, db) = B::backward(ops.state, dy);
+            for (node, grad) in [(n_x, dx), (n_g, dg), (n_b, db)] {
+                if let Some(node) = node {
+                    grads.register::<B>(node.id, grad);
+                }
+            }
+        }
+    }
+
+    fn autodiff_op<B: Fused>(
+        x: FloatTensor<Autodiff<B>>,
+        gamma: FloatTensor<Autodiff<B>>,
+        beta: FloatTensor<Autodiff<B>>,
+    ) -> FloatTensor<Autodiff<B>> {
+        let nodes = [x.node.clone(), gamma.node.clone(), beta.node.clone()];
+        match LnTanhBackward
+            .prepare::<NoCheckpointing>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (y, mean, rstd) =
+                    B::forward(x.primitive.clone(), gamma.primitive.clone(), beta.primitive);
+                prep.finish((x.primitive, gamma.primitive, y.clone(), mean, rstd), y)
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, _, _) = B::forward(x.primitive, gamma.primitive, beta.primitive);
+                prep.finish(y)
+            }
+        }
+    }
+}
+
+/// The fused operation against the generic one on backend `B` (part of `fpmem selftest`, name
+/// `fused-ln`): outputs and the gradients of `x`, `γ`, `β` (each ÷ max(1, max |reference|)) for
+/// a `[3, 5, 7]` input (row-padded on CUDA) and a `[40, 64]` one. Empty when `B` has no fused
+/// kernels.
+///
+/// # Errors
+/// None today; `Result` for symmetry with the other conformance checks.
+pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
+    device: &B::Device,
+    tol: f32,
+) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
+    use crate::memory::conformance::{CheckReport, max_abs_diff};
+    use burn::nn::LayerNormConfig;
+    use burn::tensor::{Distribution, ElementConversion};
+    if !available::<B>() {
+        return Ok(Vec::new());
+    }
+    let was = enabled();
+    let mut out = Vec::new();
+    for dims in [vec![3usize, 5, 7], vec![40, 64]] {
+        let w = *dims.last().unwrap_or(&1);
+        // Non-trivial γ, β (Burn starts them at 1 and 0).
+        let mut norm = LayerNormConfig::new(w)
+            .with_epsilon(EPSILON)
+            .init::<B>(device);
+        let shift = || Tensor::<B, 1>::random([w], Distribution::Normal(0.0, 0.5), device);
+        norm.gamma = norm.gamma.map(|g| g.add(shift()).detach().require_grad());
+        norm.beta = norm
+            .beta
+            .map(|b| b.map(|b| b.add(shift()).detach().require_grad()));
+        let n: usize = dims.iter().product();
+        let x = Tensor::<B, 1>::random([n], Distribution::Normal(0.5, 2.0), device);
+        let dy = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device);
+        let run = |fused: bool| {
+            set_enabled(fused);
+            let xr = x.clone().inner();
+            let xi = Tensor::<B, 1>::from_inner(xr).require_grad();
+            let x3: Tensor<B, 3> = if dims.len() == 3 {
+                xi.clone().reshape([dims[0], dims[1], dims[2]])
+            } else {
+                xi.clone().reshape([1, dims[0], dims[1]])
+            };
+            let y = ln_tanh(&norm, x3);
+            let loss = (y.clone().reshape([n]) * dy.clone()).sum();
+            let g = loss.backward();
+            let gx = xi.grad(&g).map(|t| t.reshape([n]));
+            let gg = norm.gamma.val().grad(&g);
+            let gb = norm.beta.as_ref().and_then(|b| b.val().grad(&g));
+            (y.inner().reshape([n]), [gx, gg, gb])
+        };
+        let (y_f, g_f) = run(true);
+        let (y_g, g_g) = run(false);
+        set_enabled(was);
+        let name = format!("ln-tanh/{dims:?}");
+        out.push(CheckReport::diff(
+            "fused_vs_generic/outputs",
+            &name,
+            max_abs_diff(y_f, y_g),
+            tol,
+            "tanh(LayerNorm(x))".into(),
+        ));
+        let mut worst = 0.0f32;
+        for (a, b) in g_f.into_iter().zip(g_g) {
+            worst = worst.max(match (a, b) {
+                (Some(a), Some(b)) => {
+                    let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
+                    max_abs_diff(a, b) / scale
+                }
+                _ => f32::INFINITY,
+            });
+        }
+        out.push(CheckReport::diff(
+            "fused_vs_generic/gradients",
+            &name,
+            worst,
+            tol,
+            "x, γ, β, each ÷ max(1, max |grad|)".into(),
+        ));
+    }
+    Ok(out)
+}
