@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# One device call for the CUDA-speed notes table of BENCHMARKS.md: fpmem's fused kernels
+# (GRU recurrence, Adam + Polyak, tanh(LayerNorm)) against the generic paths in the same
+# binary, per-phase times, single-op costs, and the PyTorch reference at the same shapes.
+# (a variable assignment before `b` is in effect for the benchmark it runs).
+# Expects the stripped no-autotune CUDA binary `fpmem` in $BIN (default .cuda-bin, unpacked
+# from bins.tar.xz); writes to $OUT. Essentials first (a machine can be taken back mid-call).
+#
+#   CUDARC_CUDA_VERSION=13000 cargo build --release --no-default-features --features ndarray,cuda --bin fpmem
+source "$(dirname "$0")/setup.sh"
+F="$BIN/fpmem"
+b() { log "bench update $*"; timeout "$1" "$F" bench update --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; }
+nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
+log "selftest (fused kernels ≡ generic, tol 1e-4)"
+timeout 100 "$F" selftest --backend cuda --only fused-optim,fused-ln,fused-gru > "$OUT/selftest.txt" 2>&1
+log "single ops"
+timeout 40 "$F" bench ops --backend cuda > "$OUT/ops.jsonl" 2> "$OUT/ops.err"
+b 50 --backend cuda --agent fb-gru --window 32 --phases
+b 40 --backend cuda --agent fb-stack --window 4 --phases
+FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4 --phases
+FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4
+FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 50 --backend cuda --agent fb-gru --window 32
+log "torch reference (every method)"
+timeout 110 python3 benches/torch_reference/update.py --warmup 5 --iters 10 > "$OUT/torch_update.jsonl" 2> "$OUT/torch_update.err"
+b 40 --backend cuda --agent fb-gru --window 64
+b 40 --backend cuda --agent td3-gru --window 32 --phases
+b 40 --backend cuda --agent fb-s4d --window 64
+b 40 --backend cuda --agent fb-transformer --window 64
+b 30 --backend cuda --agent hilp-stack --window 4
+log done
