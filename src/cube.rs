@@ -11,14 +11,13 @@
 //!
 //! Each fast path has an on/off [`Switch`] read once from an environment variable.
 
-use std::any::Any;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU8, Ordering};
 
 /// `a` as a `T` when `A` and `T` are the same type, else `a` back.
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
-    let boxed: Box<dyn Any> = Box::new(a);
+    let boxed: Box<dyn std::any::Any> = Box::new(a);
     match boxed.downcast::<T>() {
         Ok(t) => Ok(*t),
         Err(back) => Err(*back
@@ -34,7 +33,9 @@ pub(crate) type CudaRaw = burn_cubecl::CubeBackend<cubecl::cuda::CudaRuntime, f3
 #[cfg(feature = "wgpu")]
 pub(crate) type WgpuRaw = burn_cubecl::CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
 
-/// Whether `B` is one of the raw CubeCL backends above, with or without `Autodiff`.
+/// Whether `B` is one of the raw CubeCL backends above, with or without `Autodiff` (always
+/// `false` in builds without `cuda` and `wgpu`, where `B` goes unused).
+#[allow(clippy::extra_unused_type_parameters)]
 pub(crate) fn is_raw_cube<B: burn::tensor::backend::Backend>() -> bool {
     #[allow(unused_imports)]
     use burn::backend::Autodiff;

@@ -39,19 +39,20 @@ pub fn available<B: Backend>() -> bool {
 
 /// `tanh(norm(x))` for `x: [..., W]` (`W` = the norm's width), fused where available.
 pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>) -> Tensor<B, D> {
-    if enabled() && available::<B>() {
-        if let Some(beta) = &norm.beta {
-            let dims = x.dims();
-            let w = dims[D - 1];
-            let rows = dims[..D - 1].iter().product::<usize>();
-            let x2 = x.clone().reshape([rows, w]);
-            #[cfg(any(feature = "cuda", feature = "wgpu"))]
-            if let Ok(y) = imp::dispatch((x2, norm.gamma.val(), beta.val())) {
-                return y.reshape(dims);
-            }
-            #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
-            let _ = (x2, beta);
+    if enabled()
+        && available::<B>()
+        && let Some(beta) = &norm.beta
+    {
+        let dims = x.dims();
+        let w = dims[D - 1];
+        let rows = dims[..D - 1].iter().product::<usize>();
+        let x2 = x.clone().reshape([rows, w]);
+        #[cfg(any(feature = "cuda", feature = "wgpu"))]
+        if let Ok(y) = imp::dispatch((x2, norm.gamma.val(), beta.val())) {
+            return y.reshape(dims);
         }
+        #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+        let _ = (x2, beta);
     }
     tanh(norm.forward(x))
 }
