@@ -13,9 +13,7 @@ use fpmem::data::Dataset;
 use fpmem::envs::{self, ActionSpace, EnvOptions};
 use fpmem::explore::ddpg::critic_target;
 use fpmem::explore::init::{flat_params, orthogonal};
-use fpmem::explore::{
-    self, CoverageGrid, EpisodeReplay, RndConfig, RndNetConfig, RunningVar, nstep_return,
-};
+use fpmem::explore::{self, EpisodeReplay, RndConfig, RndNetConfig, RunningVar, nstep_return};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -429,7 +427,7 @@ fn tiny_walker_collection_writes_exorl_files() {
         assert!(ep.discounts().iter().all(|&x| x == 1.0));
         assert!(!ep.terminated());
     }
-    let grid = CoverageGrid::for_env("walker").unwrap();
+    let grid = explore::CoverageGrid::for_env("walker").unwrap();
     let c = grid.of_dataset(&ds).unwrap();
     assert_eq!(c.states, 2002);
     assert!(c.cells > 1);
