@@ -12,6 +12,10 @@
 //! Each fast path has an on/off [`Switch`] read once from an environment variable.
 
 use std::sync::OnceLock;
+
+use burn::tensor::backend::Backend;
+use burn::tensor::ops::FloatTensor;
+use burn::tensor::{Tensor, TensorPrimitive};
 use std::sync::atomic::{AtomicU8, Ordering};
 
 /// `a` as a `T` when `A` and `T` are the same type, else `a` back.
@@ -26,6 +30,30 @@ pub(crate) fn cast<A: 'static, T: 'static>(a: A) -> Result<T, A> {
     }
 }
 
+/// The rank-erased primitive of a float tensor.
+pub(crate) fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> FloatTensor<B> {
+    t.into_primitive().tensor()
+}
+
+/// A float tensor of rank `D` around a primitive of that rank.
+pub(crate) fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
+    Tensor::from_primitive(TensorPrimitive::Float(p))
+}
+
+/// Runs `f` on `x` as an `XR` when `X` is `XR`; `f`'s result (of type `YR`) is then returned as
+/// a `Y`, the caller's promise that `YR` is `Y` whenever `XR` is `X`. Else gives `x` back.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+pub(crate) fn run_as<X: 'static, XR: 'static, Y: 'static, YR: 'static>(
+    x: X,
+    f: impl FnOnce(XR) -> YR,
+) -> Result<Y, X> {
+    let xr = cast::<X, XR>(x)?;
+    Ok(
+        cast::<YR, Y>(f(xr))
+            .unwrap_or_else(|_| unreachable!("the result's backend is the input's")),
+    )
+}
+
 /// Burn's CubeCL CUDA backend without fusion (what `--backend cuda` runs).
 #[cfg(feature = "cuda")]
 pub(crate) type CudaRaw = burn_cubecl::CubeBackend<cubecl::cuda::CudaRuntime, f32, i32, u8>;
@@ -36,7 +64,7 @@ pub(crate) type WgpuRaw = burn_cubecl::CubeBackend<cubecl::wgpu::WgpuRuntime, f3
 /// Whether `B` is one of the raw CubeCL backends above, with or without `Autodiff` (always
 /// `false` in builds without `cuda` and `wgpu`, where `B` goes unused).
 #[allow(clippy::extra_unused_type_parameters)]
-pub(crate) fn is_raw_cube<B: burn::tensor::backend::Backend>() -> bool {
+pub(crate) fn is_raw_cube<B: Backend>() -> bool {
     #[allow(unused_imports)]
     use burn::backend::Autodiff;
     #[allow(unused_imports)]

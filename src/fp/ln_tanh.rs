@@ -65,28 +65,20 @@ mod imp {
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
     use crate::cube::WgpuRaw;
-    use crate::cube::{cast, elementwise_dims};
+    use crate::cube::{elementwise_dims, prim, run_as, wrap};
     use burn::backend::Autodiff;
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
     use burn::backend::autodiff::grads::Gradients;
     use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::tensor::Tensor;
     use burn::tensor::backend::Backend;
     use burn::tensor::ops::FloatTensor;
-    use burn::tensor::{Tensor, TensorPrimitive};
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
 
     /// `x: [R, W]`, `gamma`, `beta: [W]`.
     pub(super) type Inputs<B> = (Tensor<B, 2>, Tensor<B, 1>, Tensor<B, 1>);
-
-    fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> FloatTensor<B> {
-        t.into_primitive().tensor()
-    }
-
-    fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
-        Tensor::from_primitive(TensorPrimitive::Float(p))
-    }
 
     pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
         #[cfg(feature = "cuda")]
@@ -102,23 +94,17 @@ mod imp {
         Err(inputs)
     }
 
+    /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
-        let inputs = match cast::<Inputs<B>, Inputs<Raw>>(inputs) {
-            Ok((x, g, b)) => {
-                let y = Raw::forward(prim(x), prim(g), prim(b)).0;
-                return Ok(cast::<Tensor<Raw, 2>, Tensor<B, 2>>(wrap(y))
-                    .unwrap_or_else(|_| unreachable!("B is Raw")));
-            }
+        let inputs = match run_as::<_, Inputs<Raw>, _, Tensor<Raw, 2>>(inputs, |(x, g, b)| {
+            wrap(Raw::forward(prim(x), prim(g), prim(b)).0)
+        }) {
+            Ok(y) => return Ok(y),
             Err(back) => back,
         };
-        match cast::<Inputs<B>, Inputs<Autodiff<Raw>>>(inputs) {
-            Ok((x, g, b)) => {
-                let y = autodiff_op::<Raw>(prim(x), prim(g), prim(b));
-                Ok(cast::<Tensor<Autodiff<Raw>, 2>, Tensor<B, 2>>(wrap(y))
-                    .unwrap_or_else(|_| unreachable!("B is Autodiff<Raw>")))
-            }
-            Err(back) => Err(back),
-        }
+        run_as::<_, Inputs<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 2>>(inputs, |(x, g, b)| {
+            wrap(autodiff_op::<Raw>(prim(x), prim(g), prim(b)))
+        })
     }
 
     /// What the backward pass keeps: `x`, `gamma`, `y`, `mean`, `rstd`.
@@ -269,9 +255,9 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_abs_diff};
+    use crate::memory::conformance::{CheckReport, max_abs_diff, max_rel_diff};
     use burn::nn::LayerNormConfig;
-    use burn::tensor::{Distribution, ElementConversion};
+    use burn::tensor::Distribution;
     if !available::<B>() {
         return Ok(Vec::new());
     }
@@ -322,10 +308,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         let mut worst = 0.0f32;
         for (a, b) in g_f.into_iter().zip(g_g) {
             worst = worst.max(match (a, b) {
-                (Some(a), Some(b)) => {
-                    let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
-                    max_abs_diff(a, b) / scale
-                }
+                (Some(a), Some(b)) => max_rel_diff(a, b),
                 _ => f32::INFINITY,
             });
         }

@@ -6,9 +6,11 @@
 //! order pairs their parameters.
 
 use burn::module::{AutodiffModule, Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::Tensor;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::ops::FloatTensor;
-use burn::tensor::{Tensor, TensorPrimitive};
+
+use crate::cube::{prim, wrap};
 
 /// The online parameters' inner tensors, rank-erased (no reshape: a reshape of a row-padded
 /// GPU tensor would cost a copy).
@@ -16,7 +18,7 @@ struct CollectInner<B: AutodiffBackend>(Vec<FloatTensor<B::InnerBackend>>);
 
 impl<B: AutodiffBackend> ModuleVisitor<B> for CollectInner<B> {
     fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
-        self.0.push(p.val().inner().into_primitive().tensor());
+        self.0.push(prim(p.val().inner()));
     }
 }
 
@@ -32,7 +34,7 @@ impl<B: Backend> ModuleMapper<B> for Blend<B> {
             self.mismatch = true;
             return p;
         };
-        let src: Tensor<B, D> = Tensor::from_primitive(TensorPrimitive::Float(src));
+        let src: Tensor<B, D> = wrap(src);
         let tau = self.tau;
         let mut mismatch = false;
         let p = p.map(|t| {

@@ -204,6 +204,13 @@ fn randn<B: Backend, const D: usize>(shape: [usize; D], device: &B::Device) -> T
     Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
 }
 
+/// `max |a − b| / max(1, max |b|)`: the difference relative to the reference `b` (for
+/// gradients, which sum over many terms); `inf` when the shapes differ.
+pub fn max_rel_diff<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>) -> f32 {
+    let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
+    max_abs_diff(a, b) / scale
+}
+
 /// `max |a − b|`; `inf` when the shapes differ.
 pub fn max_abs_diff<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>) -> f32 {
     if a.dims() != b.dims() {
@@ -778,10 +785,7 @@ pub fn check_fused_gru<B: AutodiffBackend>(
         let count = g_g.len();
         for (a, b) in g_f.into_iter().zip(g_g) {
             match (a, b) {
-                (Some(a), Some(b)) => {
-                    let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
-                    worst = worst.max(max_abs_diff(a, b) / scale);
-                }
+                (Some(a), Some(b)) => worst = worst.max(max_rel_diff(a, b)),
                 _ => missing += 1,
             }
         }

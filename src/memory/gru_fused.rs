@@ -74,15 +74,15 @@ mod imp {
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
     use crate::cube::WgpuRaw;
-    use crate::cube::{cast, elementwise_dims};
+    use crate::cube::{elementwise_dims, prim, run_as, wrap};
     use burn::backend::Autodiff;
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::{CheckpointStrategy, NoCheckpointing};
     use burn::backend::autodiff::grads::Gradients;
     use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::tensor::Tensor;
     use burn::tensor::backend::Backend;
     use burn::tensor::ops::FloatTensor;
-    use burn::tensor::{Tensor, TensorPrimitive};
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
 
@@ -102,35 +102,20 @@ mod imp {
 
     /// The recurrence when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 3>, Inputs<B>> {
-        let inputs = match cast::<Inputs<B>, Inputs<Raw>>(inputs) {
-            Ok((gi, h0, w, b)) => {
-                let out = Raw::forward(prim(gi), prim(h0), prim(w), prim(b)).0;
-                return Ok(cast::<Tensor<Raw, 3>, Tensor<B, 3>>(wrap(out))
-                    .unwrap_or_else(|_| unreachable!("B is Raw")));
-            }
+        let inputs = match run_as::<_, Inputs<Raw>, _, Tensor<Raw, 3>>(inputs, |(gi, h0, w, b)| {
+            wrap(Raw::forward(prim(gi), prim(h0), prim(w), prim(b)).0)
+        }) {
+            Ok(out) => return Ok(out),
             Err(inputs) => inputs,
         };
-        match cast::<Inputs<B>, Inputs<Autodiff<Raw>>>(inputs) {
-            Ok((gi, h0, w, b)) => {
-                let out = autodiff_recurrence::<Raw, NoCheckpointing>(
-                    prim(gi),
-                    prim(h0),
-                    prim(w),
-                    prim(b),
-                );
-                Ok(cast::<Tensor<Autodiff<Raw>, 3>, Tensor<B, 3>>(wrap(out))
-                    .unwrap_or_else(|_| unreachable!("B is Autodiff<Raw>")))
-            }
-            Err(inputs) => Err(inputs),
-        }
-    }
-
-    fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> FloatTensor<B> {
-        t.into_primitive().tensor()
-    }
-
-    fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
-        Tensor::from_primitive(TensorPrimitive::Float(p))
+        run_as::<_, Inputs<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 3>>(inputs, |(gi, h0, w, b)| {
+            wrap(autodiff_recurrence::<Raw, NoCheckpointing>(
+                prim(gi),
+                prim(h0),
+                prim(w),
+                prim(b),
+            ))
+        })
     }
 
     /// The two passes on one CubeCL backend.

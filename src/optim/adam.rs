@@ -25,11 +25,12 @@ use std::collections::HashMap;
 use burn::config::Config;
 use burn::module::{AutodiffModule, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
+use burn::tensor::Tensor;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::ops::FloatTensor;
-use burn::tensor::{Tensor, TensorPrimitive};
 
 use super::fused::{AdamScalars, adam_update};
+use crate::cube::{prim, wrap};
 
 /// Configuration of [`Adam`].
 #[derive(Config, Debug)]
@@ -99,10 +100,6 @@ struct Stepper<'a, I: Backend> {
     lr: f64,
 }
 
-fn wrap<B: Backend, const D: usize>(p: FloatTensor<B>) -> Tensor<B, D> {
-    Tensor::from_primitive(TensorPrimitive::Float(p))
-}
-
 impl<B: AutodiffBackend> ModuleMapper<B> for Stepper<'_, B::InnerBackend> {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
         let (id, tensor, mapper) = param.consume();
@@ -128,8 +125,8 @@ impl<B: AutodiffBackend> ModuleMapper<B> for Stepper<'_, B::InnerBackend> {
             id,
             Moments {
                 time,
-                m: m.into_primitive().tensor(),
-                v: v.into_primitive().tensor(),
+                m: prim(m),
+                v: prim(v),
             },
         );
         let mut p = Tensor::from_inner(p);

@@ -5,11 +5,11 @@ use burn::module::{AutodiffModule, Module, ModuleVisitor, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::optim::GradientsParams;
 use burn::tensor::backend::{AutodiffBackend, Backend};
-use burn::tensor::{Distribution, ElementConversion, Tensor};
+use burn::tensor::{Distribution, Tensor};
 
 use super::{AdamConfig, available, blend, enabled, set_enabled};
 use crate::Result;
-use crate::memory::conformance::{CheckReport, max_abs_diff};
+use crate::memory::conformance::{CheckReport, max_rel_diff};
 
 /// A small network whose parameters have the shapes that matter: row-padded matrices
 /// (`[5, 7]`, `[7, 3]`), vectors, LayerNorm's γ and β.
@@ -57,10 +57,9 @@ fn worst<B: Backend>(a: Vec<Tensor<B, 1>>, b: Vec<Tensor<B, 1>>) -> f32 {
     if a.len() != b.len() {
         return f32::INFINITY;
     }
-    a.into_iter().zip(b).fold(0.0f32, |w, (a, b)| {
-        let scale = b.clone().abs().max().into_scalar().elem::<f32>().max(1.0);
-        w.max(max_abs_diff(a, b) / scale)
-    })
+    a.into_iter()
+        .zip(b)
+        .fold(0.0f32, |w, (a, b)| w.max(max_rel_diff(a, b)))
 }
 
 /// Four Adam steps (gradient clamp ±0.05, so both clamped and unclamped elements occur) of a

@@ -125,48 +125,30 @@ mod imp {
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
     use crate::cube::WgpuRaw;
-    use crate::cube::{cast, elementwise_dims};
+    use crate::cube::{elementwise_dims, prim, run_as, wrap};
+    use burn::tensor::Tensor;
     use burn::tensor::backend::Backend;
-    use burn::tensor::{Tensor, TensorPrimitive};
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
 
     type Out<B, const D: usize> = (Tensor<B, D>, Tensor<B, D>, Tensor<B, D>);
-
-    fn prim<B: Backend, const D: usize>(t: Tensor<B, D>) -> B::FloatTensorPrimitive {
-        t.into_primitive().tensor()
-    }
-
-    fn wrap<B: Backend, const D: usize>(p: B::FloatTensorPrimitive) -> Tensor<B, D> {
-        Tensor::from_primitive(TensorPrimitive::Float(p))
-    }
-
-    /// Runs `f` on `x` as an `XR` when `X` is `XR` (`f`'s result `YR` is then `Y`); else gives
-    /// `x` back.
-    fn on<X: 'static, XR: 'static, Y: 'static, YR: 'static>(
-        x: X,
-        f: impl FnOnce(XR) -> YR,
-    ) -> Result<Y, X> {
-        let xr = cast::<X, XR>(x)?;
-        Ok(cast::<YR, Y>(f(xr)).unwrap_or_else(|_| unreachable!("B is Raw")))
-    }
 
     pub(super) fn adam<B: Backend, const D: usize>(
         inputs: AdamInputs<B, D>,
         s: &AdamScalars,
     ) -> Result<Out<B, D>, AdamInputs<B, D>> {
         #[cfg(feature = "cuda")]
-        let inputs = match on::<_, AdamInputs<CudaRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s))
-        {
-            Ok(out) => return Ok(out),
-            Err(back) => back,
-        };
+        let inputs =
+            match run_as::<_, AdamInputs<CudaRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s)) {
+                Ok(out) => return Ok(out),
+                Err(back) => back,
+            };
         #[cfg(feature = "wgpu")]
-        let inputs = match on::<_, AdamInputs<WgpuRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s))
-        {
-            Ok(out) => return Ok(out),
-            Err(back) => back,
-        };
+        let inputs =
+            match run_as::<_, AdamInputs<WgpuRaw, D>, Out<B, D>, _>(inputs, |x| adam_raw(x, s)) {
+                Ok(out) => return Ok(out),
+                Err(back) => back,
+            };
         Err(inputs)
     }
 
@@ -175,7 +157,7 @@ mod imp {
         tau: f64,
     ) -> Result<Tensor<B, D>, (Tensor<B, D>, Tensor<B, D>)> {
         #[cfg(feature = "cuda")]
-        let pair = match on::<_, (Tensor<CudaRaw, D>, Tensor<CudaRaw, D>), Tensor<B, D>, _>(
+        let pair = match run_as::<_, (Tensor<CudaRaw, D>, Tensor<CudaRaw, D>), Tensor<B, D>, _>(
             pair,
             |(a, b)| blend_raw(a, b, tau),
         ) {
@@ -183,7 +165,7 @@ mod imp {
             Err(back) => back,
         };
         #[cfg(feature = "wgpu")]
-        let pair = match on::<_, (Tensor<WgpuRaw, D>, Tensor<WgpuRaw, D>), Tensor<B, D>, _>(
+        let pair = match run_as::<_, (Tensor<WgpuRaw, D>, Tensor<WgpuRaw, D>), Tensor<B, D>, _>(
             pair,
             |(a, b)| blend_raw(a, b, tau),
         ) {
