@@ -16,6 +16,7 @@
 //!   TD3-GRU baseline.
 //! - [`explore`]: dataset collection: URLB's RND explorer (DDPG + RND), random actions, and a
 //!   state-coverage measure.
+//! - [`matmul`]: matrix products with TF32 tensor cores (default) or in full f32.
 //! - [`report`]: the MMER table (Table 4) and learning curves from run directories.
 
 pub mod baselines;
@@ -27,6 +28,7 @@ pub mod error;
 pub mod eval;
 pub mod explore;
 pub mod fp;
+pub mod matmul;
 pub mod memory;
 pub mod optim;
 pub mod profile;

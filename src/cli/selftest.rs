@@ -1,6 +1,7 @@
 //! `fpmem selftest`: the backend-generic conformance checks of the memory models
 //! ([`crate::memory::conformance`]) on a chosen backend — the same checks `cargo test` runs on
-//! ndarray, for CUDA builds on a GPU machine.
+//! ndarray, for CUDA builds on a GPU machine. The memory models' own matmuls run in full f32
+//! unless `--tf32` is given ([`crate::matmul`]).
 
 use super::CliResult;
 use super::backend::BackendKind;
@@ -22,11 +23,17 @@ pub struct SelftestArgs {
     /// (both variants), `transformer/sigma`, `stack`, `none`, …; default: all.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Keep TF32 tensor cores in the memory models' matmuls ([`crate::matmul`]). Default: full
+    /// f32 where the backend has it (CUDA, WGPU), since the checks compare functions, not
+    /// roundings; with `--tf32` the S4D step ≡ sequence differences on CUDA are ≈ 2e-4.
+    #[arg(long)]
+    pub tf32: bool,
 }
 
 /// Runs the self-test; exits non-zero if a check fails.
 pub fn run(args: SelftestArgs) -> CliResult {
     let tol = args.tol.unwrap_or(args.backend.tolerance());
+    crate::matmul::set_tf32(args.tf32);
     let t = Instant::now();
     println!(
         "{:<34} {:<12} {:>12} {:>10}  result",

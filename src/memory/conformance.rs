@@ -849,7 +849,7 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
 /// [`crate::fp::ln_tanh`]) and every [`tiny_cases`] name
 /// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
-    ["fused-gru", "fused-optim", "fused-ln"]
+    ["fused-gru", "fused-optim", "fused-ln", "precise-matmul"]
         .into_iter()
         .map(String::from)
         .chain(tiny_cases().into_iter().map(|c| c.name))
@@ -904,6 +904,11 @@ pub fn run_all_with<B: AutodiffBackend>(
         let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;
         ln.iter().for_each(&mut *on_report);
         out.extend(ln);
+    }
+    if selected("precise-matmul") {
+        let mm = crate::matmul::check_precise::<B>(device, tol)?;
+        mm.iter().for_each(&mut *on_report);
+        out.extend(mm);
     }
     for case in tiny_cases().into_iter().filter(|c| selected(&c.name)) {
         let model = case.config.init::<B>(device)?;

@@ -19,7 +19,9 @@
 //!
 //! [`forward_sequence`](MemoryModel::forward_sequence) uses the convolution form (a Toeplitz
 //! matmul, `O(L²·H)` per row, fine for L ≤ a few hundred; Burn 0.21 has no differentiable FFT);
-//! [`step`](MemoryModel::step) uses the recurrence. No residual or norm inside a layer; layers
+//! [`step`](MemoryModel::step) uses the recurrence. The convolution's matmuls go through
+//! [`crate::matmul::matmul`] (TF32 on CUDA by default, full f32 with `FPMEM_TF32=off`, which
+//! the CUDA conformance checks use). No residual or norm inside a layer; layers
 //! are stacked directly.
 
 use super::{
@@ -27,6 +29,7 @@ use super::{
     check_step, ensure, flatten,
 };
 use crate::Result;
+use crate::matmul::matmul;
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -286,7 +289,7 @@ impl<B: Backend> S4dLayer<B> {
 
         // y[h, b, t] = Σ_s T[h, t, s]·u[h, b, s]
         let u_h = u.clone().permute([2, 0, 1]); // [H, N, L]
-        let mut y_h = u_h.clone().matmul(toeplitz.swap_dims(1, 2)); // [H, N, L]
+        let mut y_h = matmul(u_h.clone(), toeplitz.swap_dims(1, 2)); // [H, N, L]
 
         if let Some((x_re, x_im)) = &x0 {
             // + 2·Re(Σ_p C·Ā^{t+1}·x_{−1}), t = 0..L−1
@@ -307,7 +310,7 @@ impl<B: Backend> S4dLayer<B> {
                 2,
             ); // [H, N, 2P]
             let g = Tensor::cat(vec![g_re, g_im], 1); // [H, 2P, L]
-            y_h = y_h + xs.matmul(g).mul_scalar(2.0);
+            y_h = y_h + matmul(xs, g).mul_scalar(2.0);
         }
 
         let y = y_h.permute([1, 2, 0]) + u.clone() * self.d.val().reshape([1, 1, h]);
@@ -324,7 +327,7 @@ impl<B: Backend> S4dLayer<B> {
                 ),
             ); // [H, P, L]
             let v = Tensor::cat(vec![v_re, v_im], 1).swap_dims(1, 2); // [H, L, 2P]
-            let xs = u_h.matmul(v).swap_dims(0, 1); // [N, H, 2P]
+            let xs = matmul(u_h, v).swap_dims(0, 1); // [N, H, 2P]
             let mut new_re = xs.clone().narrow(2, 0, p);
             let mut new_im = xs.narrow(2, p, p);
             if let Some((x_re, x_im)) = x0 {

@@ -26,6 +26,7 @@
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_step, ensure, flatten,
 };
+use crate::matmul::matmul;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{Module, Param, ParamId};
@@ -314,9 +315,7 @@ impl<B: Backend> AttentionLayer<B> {
         };
         let total = k.dims()[2];
         let cached = total - l;
-        let mut scores = q
-            .matmul(k.clone().swap_dims(2, 3))
-            .mul_scalar(1.0 / (dh as f64).sqrt()); // [N, h, L, C + L]
+        let mut scores = matmul(q, k.clone().swap_dims(2, 3)).mul_scalar(1.0 / (dh as f64).sqrt()); // [N, h, L, C + L]
         if l > 1 {
             // Key j is hidden from query i when j > C + i.
             let device = k.device();
@@ -327,7 +326,7 @@ impl<B: Backend> AttentionLayer<B> {
             scores = scores + hidden.mul_scalar(-1.0e9).reshape([1, 1, l, total]);
         }
         let attn = softmax(scores, 3);
-        let o = attn.matmul(v.clone()) * self.head_scale.val().reshape([1, h, 1, 1]);
+        let o = matmul(attn, v.clone()) * self.head_scale.val().reshape([1, h, 1, 1]);
         let o = o.swap_dims(1, 2).reshape([n, l, h * dh]);
         (self.out.forward(o), (k, v))
     }
