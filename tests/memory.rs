@@ -763,3 +763,41 @@ fn any_memory_record_round_trip<B: AutodiffBackend>(device: &B::Device) {
 fn any_memory_record_round_trip_autodiff() {
     any_memory_record_round_trip::<Ad>(&device());
 }
+
+/// The full-f32 matmul of `fpmem::matmul` (what the S4D and Transformer products run with
+/// `FPMEM_TF32=off`) on WGPU/llvmpipe: outputs and both gradients within 1e-5 of a host f64
+/// product, for a dense and a transposed right operand, with TF32 allowed and not.
+#[cfg(feature = "wgpu")]
+#[test]
+fn precise_matmul_matches_f64_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    assert!(fpmem::matmul::available::<W>());
+    W::seed(&device, 7);
+    let reports = fpmem::matmul::check_precise::<W>(&device, 1e-5).unwrap();
+    assert_eq!(reports.len(), 8, "2 layouts × 2 precisions × outputs, gradients");
+    // llvmpipe has no tensor cores: with TF32 allowed the product is f32 as well.
+    for r in &reports {
+        assert!(r.max_abs_diff <= 1e-5, "{r}");
+    }
+    assert_all_passed(&reports);
+}
+
+/// Without a full-f32 path (ndarray) `fpmem::matmul::matmul` is `Tensor::matmul`, also with
+/// TF32 switched off, and broadcast batch dimensions fall back to it everywhere.
+#[test]
+fn matmul_is_tensor_matmul_on_ndarray() {
+    let dev = device();
+    assert!(!fpmem::matmul::available::<Ad>());
+    let a = randn::<Nd, 3>([2, 3, 4], &dev);
+    let b = randn::<Nd, 3>([2, 4, 5], &dev);
+    let want = values(a.clone().matmul(b.clone()));
+    fpmem::matmul::set_tf32(false);
+    let got = values(fpmem::matmul::matmul(a.clone(), b));
+    let b1 = randn::<Nd, 3>([1, 4, 5], &dev);
+    let broadcast = fpmem::matmul::matmul(a.clone(), b1.clone());
+    fpmem::matmul::set_tf32(true);
+    assert_eq!(got, want);
+    assert_eq!(values(broadcast), values(a.matmul(b1)));
+}

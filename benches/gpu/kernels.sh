@@ -22,6 +22,9 @@ FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4
 FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 50 --backend cuda --agent fb-gru --window 32
 log "torch reference (every method)"
 timeout 110 python3 benches/torch_reference/update.py --warmup 5 --iters 10 > "$OUT/torch_update.jsonl" 2> "$OUT/torch_update.err"
+log "memory-model conformance, full-f32 matmuls (the default of selftest), then with TF32"
+timeout 150 "$F" selftest --backend cuda --only precise-matmul,s4d,transformer > "$OUT/selftest_models.txt" 2>&1
+timeout 60 "$F" selftest --backend cuda --tf32 --only s4d > "$OUT/selftest_s4d_tf32.txt" 2>&1
 b 40 --backend cuda --agent fb-gru --window 64
 b 40 --backend cuda --agent td3-gru --window 32 --phases
 b 40 --backend cuda --agent fb-s4d --window 64
