@@ -237,6 +237,20 @@ fn fb_update_runs_for_continuous_and_discrete_actions_and_rejects_bad_batches() 
         let batch = codec
             .encode_batch(&sampler.sample())
             .into_tensors::<AB>(&device);
+        // The actor's action on fixed windows, before and after the update (continuous only).
+        let z = Tensor::<B, 2>::ones([8, 8], &device).div_scalar(8f32.sqrt());
+        let act = |agent: &fpmem::fp::fb::Fb<AB>| {
+            let p = agent.policy();
+            fpmem::fp::Policy::act_window(
+                &p,
+                batch.observations.clone().inner(),
+                batch.actions.clone().inner(),
+                batch.positions.clone().inner(),
+                Some(z.clone()),
+            )
+            .unwrap()
+        };
+        let before = act(&agent);
         let metrics = agent.update(&batch).unwrap().values();
         let names: Vec<&str> = metrics.iter().map(|m| m.0).collect();
         assert!(
@@ -244,6 +258,12 @@ fn fb_update_runs_for_continuous_and_discrete_actions_and_rejects_bad_batches() 
             "{names:?}"
         );
         assert_eq!(names.contains(&"actor/loss"), env_name.contains("Pendulum"));
+        if env_name.contains("Pendulum") {
+            // The actor step got its gradient (through the shared π(Y', z) pass and F's
+            // last-step pass) and moved the actor.
+            let moved = (act(&agent) - before).abs().max().into_scalar();
+            assert!(moved > 0.0, "the actor did not change");
+        }
         assert!(metrics.iter().all(|m| m.1.is_finite()));
         // A batch of raw (unencoded) RepeatPrevious actions has the wrong width.
         if env_name.starts_with("Repeat") {

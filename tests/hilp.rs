@@ -207,7 +207,26 @@ fn update_runs_for_continuous_and_discrete_actions_and_rejects_bad_batches() {
         let mut s = sampler(&ds, 8, 0);
         let raw = s.sample();
         let batch = codec.encode_batch(&raw).into_tensors::<AB>(&device);
+        let d = agent.latent_dim();
+        let z = Tensor::<B, 2>::ones([8, d], &device).div_scalar((d as f32).sqrt());
+        let act = |agent: &Hilp<AB>| {
+            agent
+                .policy()
+                .act_window(
+                    batch.observations.clone().inner(),
+                    batch.actions.clone().inner(),
+                    batch.positions.clone().inner(),
+                    Some(z.clone()),
+                )
+                .unwrap()
+        };
+        let before = act(&agent);
         let metrics = agent.update(&batch).unwrap().values();
+        if continuous {
+            // The actor step got its gradient and moved the actor.
+            let moved = (act(&agent) - before).abs().max().into_scalar();
+            assert!(moved > 0.0, "the actor did not change");
+        }
         let names: Vec<&str> = metrics.iter().map(|m| m.0).collect();
         for name in [
             "hilp/phi_loss",

@@ -776,7 +776,11 @@ fn precise_matmul_matches_f64_on_wgpu() {
     assert!(fpmem::matmul::available::<W>());
     W::seed(&device, 7);
     let reports = fpmem::matmul::check_precise::<W>(&device, 1e-5).unwrap();
-    assert_eq!(reports.len(), 8, "2 layouts × 2 precisions × outputs, gradients");
+    assert_eq!(
+        reports.len(),
+        8,
+        "2 layouts × 2 precisions × outputs, gradients"
+    );
     // llvmpipe has no tensor cores: with TF32 allowed the product is f32 as well.
     for r in &reports {
         assert!(r.max_abs_diff <= 1e-5, "{r}");

@@ -118,12 +118,29 @@ fn one_update_runs_for_continuous_and_discrete_actions_and_rejects_bad_batches()
         let batch = codec
             .encode_batch(&sampler.sample())
             .into_tensors::<AB>(&device);
+        let act = |agent: &fpmem::baselines::td3::Td3<AB>| {
+            let p = agent.policy();
+            fpmem::fp::Policy::act_window(
+                &p,
+                batch.observations.clone().inner(),
+                batch.actions.clone().inner(),
+                batch.positions.clone().inner(),
+                None,
+            )
+            .unwrap()
+        };
+        let before = act(&agent);
         let metrics = agent.update(&batch).unwrap().values();
         let names: Vec<&str> = metrics.iter().map(|m| m.0).collect();
         assert!(
             names.contains(&"td3/critic_loss") && names.contains(&"td3/q_mean"),
             "{names:?}"
         );
+        if env_name.contains("Pendulum") {
+            // The actor step got its gradient and moved the actor.
+            let moved = (act(&agent) - before).abs().max().into_scalar();
+            assert!(moved > 0.0, "the actor did not change");
+        }
         assert_eq!(names.contains(&"actor/loss"), env_name.contains("Pendulum"));
         assert!(metrics.iter().all(|m| m.1.is_finite()), "{metrics:?}");
         assert_eq!(agent.updates(), 1);

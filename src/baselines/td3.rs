@@ -46,7 +46,7 @@
 
 use crate::data::TensorBatch;
 use crate::fp::encoder::{MemEnc, MemEncConfig};
-use crate::fp::fb::{last, pairs, shift_in};
+use crate::fp::fb::{last, pairs, shift_in, shifted_prefix};
 use crate::fp::nets::{Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use crate::fp::polyak::polyak;
 use crate::fp::{Agent, Metrics, Policy, checkpoint};
@@ -141,6 +141,19 @@ impl<B: Backend> CriticBranch<B> {
         let e = self.enc.forward_window(x, first_step)?;
         Ok(Tensor::cat(vec![e, self.pre_s.forward(obs_last)], 1))
     }
+
+    /// [`forward`](Self::forward) of the window `prefix ⊕ token` as a sequence pass and one
+    /// memory step (`MemEnc::forward_window_split`).
+    fn forward_split(
+        &self,
+        prefix: Option<Tensor<B, 3>>,
+        token: Tensor<B, 2>,
+        first_step: Tensor<B, 1, Int>,
+        obs_last: Tensor<B, 2>,
+    ) -> Result<Tensor<B, 2>> {
+        let e = self.enc.forward_window_split(prefix, token, first_step)?;
+        Ok(Tensor::cat(vec![e, self.pre_s.forward(obs_last)], 1))
+    }
 }
 
 /// The critic: one shared branch (or one per head) and two Q heads.
@@ -165,6 +178,32 @@ impl<B: Backend> Td3Critic<B> {
             hs.push(b.forward(x.clone(), first_step.clone(), obs_last.clone())?);
         }
         self.heads_on(hs)
+    }
+
+    /// `(Q_1, Q_2)` of the window `prefix ⊕ (obs_last, a)` for the actor loss, where only the
+    /// newest action `a: [N, n_a]` needs a gradient (`prefix: [N, L − 1, n_o + n_a]`, `None`
+    /// when `L = 1`). The critic's parameters are detached, so each branch's memory pass over
+    /// `prefix` is untracked and the backward pass runs through one memory step and the heads
+    /// (FB's `ForwardNet::forward_last_tracked`); values as [`forward`](Self::forward).
+    pub fn forward_last_tracked(
+        &self,
+        prefix: Option<Tensor<B, 3>>,
+        a: Tensor<B, 2>,
+        first_step: Tensor<B, 1, Int>,
+        obs_last: Tensor<B, 2>,
+    ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
+        let critic = self.clone().no_grad();
+        let token = Tensor::cat(vec![obs_last.clone(), a], 1);
+        let mut hs = Vec::with_capacity(critic.branches.len());
+        for b in &critic.branches {
+            hs.push(b.forward_split(
+                prefix.clone(),
+                token.clone(),
+                first_step.clone(),
+                obs_last.clone(),
+            )?);
+        }
+        critic.heads_on(hs)
     }
 
     /// Head k reads branch `min(k, branches − 1)`: `hs: [N, 2w]` per branch → `(Q_1, Q_2)`.
@@ -419,6 +458,19 @@ impl<B: AutodiffBackend> Td3<B> {
         let first = batch.positions.clone().sub_scalar(l as i64);
         let first_next = batch.next_positions.clone().sub_scalar(l as i64);
 
+        // π(Y') once, tracked: the target's next action (detached) and the actor loss's action
+        // come from the same actor on the same windows (it is stepped only after both).
+        let o_next = batch.next_observations.clone();
+        let last_next = last(o_next.clone());
+        let mu_next = match &self.actor {
+            Some(actor) if discrete.is_none() => Some(actor.forward(
+                pairs(o_next.clone(), batch.actions.clone()),
+                first_next.clone(),
+                last_next.clone(),
+            )?),
+            _ => None,
+        };
+
         // TD target (no gradient, inner backend).
         let o_next_in = batch.next_observations.clone().inner();
         let a_in = batch.actions.clone().inner();
@@ -428,16 +480,11 @@ impl<B: AutodiffBackend> Td3<B> {
         let disc = batch.discounts.clone().inner();
         let y = match discrete {
             None => {
-                let actor = self
-                    .actor
+                let mu = mu_next
                     .as_ref()
                     .ok_or_else(|| Error::InvalidConfig("continuous TD3 without an actor".into()))?
-                    .valid();
-                let mu = actor.forward(
-                    pairs(o_next_in.clone(), a_in.clone()),
-                    first_next_in.clone(),
-                    last_next_in.clone(),
-                )?;
+                    .clone()
+                    .inner();
                 let a_next = smoothed_sample(mu, noise, clip);
                 let x_next = pairs(o_next_in, shift_in(a_in, a_next));
                 let (q1, q2) = self.target.forward(x_next, first_next_in, last_next_in)?;
@@ -481,17 +528,14 @@ impl<B: AutodiffBackend> Td3<B> {
         ];
 
         // Actor step (continuous only), against the updated critic; only π is stepped.
-        if let (Some(actor), Some(opt)) = (self.actor.take(), self.opt_actor.as_mut()) {
-            let o_next = batch.next_observations.clone();
-            let last_next = last(o_next.clone());
-            let mu = actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-            )?;
+        if let (Some(actor), Some(opt), Some(mu)) =
+            (self.actor.take(), self.opt_actor.as_mut(), mu_next)
+        {
             let a = smoothed_sample(mu, noise, clip);
-            let x_a = pairs(o_next, shift_in(batch.actions.clone(), a));
-            let (q1, q2) = self.critic.forward(x_a, first_next, last_next)?;
+            let prefix = shifted_prefix(o_next, batch.actions.clone());
+            let (q1, q2) = self
+                .critic
+                .forward_last_tracked(prefix, a, first_next, last_next)?;
             let l_pi = q1.min_pair(q2).mean().neg();
             profile::mark::<B>(&dev, "actor.forward");
             let grads = GradientsParams::from_grads(l_pi.backward(), &actor);

@@ -77,6 +77,28 @@ impl<B: Backend> MemEnc<B> {
         Ok(relu(self.out.forward(last)))
     }
 
+    /// [`forward_window`](Self::forward_window) of the window `prefix ⊕ last`, computed as a
+    /// sequence pass over `prefix: [N, L − 1, d_input]` (`None` when `L = 1`) and one
+    /// [`step`](Self::step) on `last: [N, d_input]`; returns `[N, w]`.
+    ///
+    /// Same values as the whole-window pass (the memory models' step ≡ sequence property,
+    /// `crate::memory::conformance`), but when `prefix` and the parameters carry no gradient
+    /// the autodiff graph holds only the last step: the actor loss differentiates through one
+    /// step of F's memory instead of `L` (see `ForwardNet::forward_last_tracked`).
+    pub fn forward_window_split(
+        &self,
+        prefix: Option<Tensor<B, 3>>,
+        last: Tensor<B, 2>,
+        first_step: Tensor<B, 1, Int>,
+    ) -> Result<Tensor<B, 2>> {
+        let state = self.core.init_state_at(first_step);
+        let state = match prefix {
+            Some(p) if p.dims()[1] > 0 => self.core.forward_sequence(self.pre.forward(p), state)?.1,
+            _ => state,
+        };
+        Ok(self.step(last, state)?.0)
+    }
+
     /// The recurrent state at an episode start, for acting with [`step`](Self::step).
     pub fn init_state(&self, batch: usize, device: &B::Device) -> AnyState<B> {
         self.core.init_state(batch, device)

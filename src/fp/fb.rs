@@ -114,6 +114,39 @@ impl<B: Backend> ForwardNet<B> {
         let h = history_and_task(&self.enc, &self.pre_z, x, first_step, obs_last, z)?;
         Ok((self.heads[0].forward(h.clone()), self.heads[1].forward(h)))
     }
+
+    /// `(F_1, F_2)` of the window `prefix ⊕ (obs_last, a)` for the actor loss (§5.3), where
+    /// only the newest action `a: [N, n_a]` needs a gradient: `prefix: [N, L − 1, n_o + n_a]`
+    /// (`None` when `L = 1`), `first_step: [N]`, `obs_last: [N, n_o]`, `z: [N, d]`.
+    ///
+    /// F's parameters are detached (the actor step does not train F), so the memory's pass over
+    /// `prefix` is untracked and the backward pass runs through one memory step and the heads
+    /// instead of the whole window; the values are [`forward`](Self::forward)'s up to the
+    /// memory's step ≡ sequence rounding.
+    pub fn forward_last_tracked(
+        &self,
+        prefix: Option<Tensor<B, 3>>,
+        a: Tensor<B, 2>,
+        first_step: Tensor<B, 1, Int>,
+        obs_last: Tensor<B, 2>,
+        z: Tensor<B, 2>,
+    ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
+        let f = self.clone().no_grad();
+        let token = Tensor::cat(vec![obs_last.clone(), a], 1);
+        let e = f.enc.forward_window_split(prefix, token, first_step)?;
+        let c = f.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
+        let h = Tensor::cat(vec![e, c], 1);
+        Ok((f.heads[0].forward(h.clone()), f.heads[1].forward(h)))
+    }
+}
+
+/// The first `L − 1` tokens of the critic window `pairs(o, shift_in(a, ·))` — `(o_k, a_{k+1})`
+/// for `o: [N, L, n_o]`, `a: [N, L, n_a]` → `[N, L − 1, n_o + n_a]`; `None` when `L = 1`. With
+/// the newest token `(o_{L−1}, a')` it is the window the actor loss scores (see
+/// [`ForwardNet::forward_last_tracked`]).
+pub fn shifted_prefix<B: Backend>(o: Tensor<B, 3>, a: Tensor<B, 3>) -> Option<Tensor<B, 3>> {
+    let [n, l, _] = o.dims();
+    (l > 1).then(|| pairs(o.slice([0..n, 0..l - 1]), a.slice([0..n, 1..l])))
 }
 
 /// The input both F and π give their heads (§5): `concat(MemEnc(window), Pre_z(concat(o_last,
@@ -379,6 +412,21 @@ impl<B: AutodiffBackend> Fb<B> {
         let z_in = self.sample_z(batch.goals.clone().inner());
         let z = Tensor::<B, 2>::from_inner(z_in.clone());
 
+        // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
+        // action come from the same actor on the same windows (the actor is stepped only after
+        // both), so one forward pass serves both (§5.3).
+        let o_next = batch.next_observations.clone();
+        let last_next = last(o_next.clone());
+        let mu_next = match &self.actor {
+            Some(actor) if cfg.discrete_actions.is_none() => Some(actor.forward(
+                pairs(o_next.clone(), batch.actions.clone()),
+                first_next.clone(),
+                last_next.clone(),
+                z.clone(),
+            )?),
+            _ => None,
+        };
+
         // Target M̄ (no gradient, inner backend).
         let o_next_in = batch.next_observations.clone().inner();
         let a_in = batch.actions.clone().inner();
@@ -387,17 +435,11 @@ impl<B: AutodiffBackend> Fb<B> {
         let target = &self.target;
         let (f1_bar, f2_bar) = match cfg.discrete_actions {
             None => {
-                let actor = self
-                    .actor
+                let mu = mu_next
                     .as_ref()
                     .ok_or_else(|| Error::InvalidConfig("continuous FB without an actor".into()))?
-                    .valid();
-                let mu = actor.forward(
-                    pairs(o_next_in.clone(), a_in.clone()),
-                    first_next_in.clone(),
-                    last_next_in.clone(),
-                    z_in.clone(),
-                )?;
+                    .clone()
+                    .inner();
                 let a_next = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
                 let x_next = pairs(o_next_in.clone(), shift_in(a_in.clone(), a_next));
                 target
@@ -461,18 +503,15 @@ impl<B: AutodiffBackend> Fb<B> {
         ];
 
         // Actor step (continuous only), against the updated F.
-        if let (Some(actor), Some(opt)) = (self.actor.take(), self.opt_actor.as_mut()) {
-            let o_next = batch.next_observations.clone();
-            let last_next = last(o_next.clone());
-            let mu = actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-                z.clone(),
-            )?;
+        if let (Some(actor), Some(opt), Some(mu)) =
+            (self.actor.take(), self.opt_actor.as_mut(), mu_next)
+        {
             let a = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-            let x_a = pairs(o_next, shift_in(batch.actions.clone(), a));
-            let (q1, q2) = self.nets.f.forward(x_a, first_next, last_next, z.clone())?;
+            let prefix = shifted_prefix(o_next, batch.actions.clone());
+            let (q1, q2) =
+                self.nets
+                    .f
+                    .forward_last_tracked(prefix, a, first_next, last_next, z.clone())?;
             let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
             let l_pi = q.mean().neg();
             profile::mark::<B>(&dev, "actor.forward");
@@ -729,5 +768,73 @@ impl<B: AutodiffBackend> Fb<B> {
             )?);
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::memory::conformance::{max_abs_diff, tiny_cases};
+    use burn::backend::{Autodiff, NdArray};
+
+    type A = Autodiff<NdArray>;
+
+    /// The actor loss's split pass (`forward_last_tracked`) against the whole-window pass, for
+    /// every memory model: the same `(F_1, F_2)`, the same gradient of the newest action, and
+    /// no gradient for F's parameters.
+    #[test]
+    fn last_tracked_pass_equals_whole_window_pass() {
+        let device = Default::default();
+        let (n, l, no, na, d) = (3, 5, 4, 2, 3);
+        for case in tiny_cases() {
+            A::seed(&device, 11);
+            let width = case.config.input_width();
+            let shape = WindowNetShape {
+                obs_dim: no,
+                action_dim: na,
+                d_latent: d,
+                d_model: width,
+                d_head: 8,
+                memory: &case.config,
+            };
+            let f = shape.forward_net::<A>(&device).unwrap();
+            let randn = |dims: [usize; 3]| {
+                Tensor::<A, 3>::random(dims, Distribution::Normal(0.0, 1.0), &device)
+            };
+            let (o, acts) = (randn([n, l, no]), randn([n, l, na]));
+            let z = Tensor::<A, 2>::random([n, d], Distribution::Normal(0.0, 1.0), &device);
+            let first = Tensor::<A, 1, Int>::from_ints([-2, 0, 7], &device);
+            let a0 = Tensor::<A, 2>::random([n, na], Distribution::Normal(0.0, 0.5), &device);
+            let dq = Tensor::<A, 2>::random([n, d], Distribution::Normal(0.0, 1.0), &device);
+            let grad_of = |q1: Tensor<A, 2>, q2: Tensor<A, 2>, a: &Tensor<A, 2>| {
+                let loss = ((q1 + q2.mul_scalar(0.5)) * dq.clone()).sum();
+                let g = loss.backward();
+                (a.grad(&g), g)
+            };
+
+            let a = a0.clone().require_grad();
+            let x = pairs(o.clone(), shift_in(acts.clone(), a.clone()));
+            let (w1, w2) = f
+                .forward(x, first.clone(), last(o.clone()), z.clone())
+                .unwrap();
+            let (want_1, want_2) = (w1.clone().inner(), w2.clone().inner());
+            let (want_g, _) = grad_of(w1, w2, &a);
+
+            let a = a0.clone().require_grad();
+            let prefix = shifted_prefix(o.clone(), acts.clone());
+            let (g1, g2) = f
+                .forward_last_tracked(prefix, a.clone(), first.clone(), last(o.clone()), z)
+                .unwrap();
+            let (got_1, got_2) = (g1.clone().inner(), g2.clone().inner());
+            let (got_g, grads) = grad_of(g1, g2, &a);
+
+            let name = &case.name;
+            assert!(max_abs_diff(got_1, want_1) <= 1e-5, "{name}: F_1");
+            assert!(max_abs_diff(got_2, want_2) <= 1e-5, "{name}: F_2");
+            let (got_g, want_g) = (got_g.unwrap(), want_g.unwrap());
+            assert!(max_abs_diff(got_g, want_g) <= 1e-5, "{name}: dL/da");
+            let leaked = GradientsParams::from_grads(grads, &f);
+            assert!(leaked.is_empty(), "{name}: F's parameters got gradients");
+        }
     }
 }

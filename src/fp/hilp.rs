@@ -38,7 +38,8 @@
 //! - The running mean starts at 0.
 
 use super::fb::{
-    ActorNet, FbPolicy, ForwardNet, WindowNetShape, candidates_forward, last, pairs, q_of, shift_in,
+    ActorNet, FbPolicy, ForwardNet, WindowNetShape, candidates_forward, last, pairs, q_of,
+    shift_in, shifted_prefix,
 };
 use super::losses::{
     hilp_goal_reward, hilp_infer_z, hilp_value, hilp_value_loss, pinv_sym, sphere_normalize,
@@ -433,23 +434,30 @@ impl<B: AutodiffBackend> Hilp<B> {
         let first_next = batch.next_positions.clone().sub_scalar(l as i64);
 
         // 3. ψ target (no gradient, inner backend).
-        let o_next_in = batch.next_observations.clone().inner();
+        // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
+        // action (FB's sharing, `fb.rs`).
+        let o_next = batch.next_observations.clone();
+        let last_next = last(o_next.clone());
+        let mu_next = match &self.actor {
+            Some(actor) if cfg.discrete_actions.is_none() => Some(actor.forward(
+                pairs(o_next.clone(), batch.actions.clone()),
+                first_next.clone(),
+                last_next.clone(),
+                z.clone(),
+            )?),
+            _ => None,
+        };
+        let o_next_in = o_next.clone().inner();
         let a_in = batch.actions.clone().inner();
         let last_next_in = last(o_next_in.clone());
         let first_next_in = first_next.clone().inner();
         let (p1_bar, p2_bar) = match cfg.discrete_actions {
             None => {
-                let actor = self
-                    .actor
+                let mu = mu_next
                     .as_ref()
                     .ok_or_else(|| Error::InvalidConfig("continuous HILP without an actor".into()))?
-                    .valid();
-                let mu = actor.forward(
-                    pairs(o_next_in.clone(), a_in.clone()),
-                    first_next_in.clone(),
-                    last_next_in.clone(),
-                    z_in.clone(),
-                )?;
+                    .clone()
+                    .inner();
                 let a_next = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
                 let x_next = pairs(o_next_in.clone(), shift_in(a_in.clone(), a_next));
                 self.psi_target
@@ -506,18 +514,14 @@ impl<B: AutodiffBackend> Hilp<B> {
         ];
 
         // 4. Actor step (continuous only), against the updated ψ.
-        if let (Some(actor), Some(opt)) = (self.actor.take(), self.opt_actor.as_mut()) {
-            let o_next = batch.next_observations.clone();
-            let last_next = last(o_next.clone());
-            let mu = actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-                z.clone(),
-            )?;
+        if let (Some(actor), Some(opt), Some(mu)) =
+            (self.actor.take(), self.opt_actor.as_mut(), mu_next)
+        {
             let a = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-            let x_a = pairs(o_next, shift_in(batch.actions.clone(), a));
-            let (q1, q2) = self.psi.forward(x_a, first_next, last_next, z.clone())?;
+            let prefix = shifted_prefix(o_next, batch.actions.clone());
+            let (q1, q2) =
+                self.psi
+                    .forward_last_tracked(prefix, a, first_next, last_next, z.clone())?;
             let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
             let l_pi = q.mean().neg();
             let grads = GradientsParams::from_grads(l_pi.backward(), &actor);
