@@ -12,22 +12,24 @@ F="$BIN/fpmem"
 b() { log "bench update $*"; timeout "$1" "$F" bench update --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 log "selftest (fused kernels ≡ generic, tol 1e-4)"
-timeout 100 "$F" selftest --backend cuda --only fused-optim,fused-ln,fused-gru > "$OUT/selftest.txt" 2>&1
-log "single ops"
-timeout 40 "$F" bench ops --backend cuda > "$OUT/ops.jsonl" 2> "$OUT/ops.err"
+timeout 90 "$F" selftest --backend cuda --only fused-optim,fused-ln,fused-gru,precise-matmul > "$OUT/selftest.txt" 2>&1
 b 50 --backend cuda --agent fb-gru --window 32 --phases
 b 40 --backend cuda --agent fb-stack --window 4 --phases
-FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4 --phases
-FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4
+log "torch reference (fb-gru L 32, fb-stack)"
+timeout 60 python3 benches/torch_reference/update.py --methods fb-gru fb-stack --lens 32 --warmup 5 --iters 10 > "$OUT/torch_update.jsonl" 2> "$OUT/torch_update.err"
 FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 50 --backend cuda --agent fb-gru --window 32
-log "torch reference (every method)"
-timeout 110 python3 benches/torch_reference/update.py --warmup 5 --iters 10 > "$OUT/torch_update.jsonl" 2> "$OUT/torch_update.err"
+FPMEM_FUSED_OPTIM=generic FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4 --phases
 log "memory-model conformance, full-f32 matmuls (the default of selftest), then with TF32"
-timeout 150 "$F" selftest --backend cuda --only precise-matmul,s4d,transformer > "$OUT/selftest_models.txt" 2>&1
+timeout 150 "$F" selftest --backend cuda --only s4d,transformer > "$OUT/selftest_models.txt" 2>&1
 timeout 60 "$F" selftest --backend cuda --tf32 --only s4d > "$OUT/selftest_s4d_tf32.txt" 2>&1
+log "single ops"
+timeout 30 "$F" bench ops --backend cuda > "$OUT/ops.jsonl" 2> "$OUT/ops.err"
+FPMEM_FUSED_LN=generic b 40 --backend cuda --agent fb-stack --window 4
 b 40 --backend cuda --agent fb-gru --window 64
 b 40 --backend cuda --agent td3-gru --window 32 --phases
 b 40 --backend cuda --agent fb-s4d --window 64
 b 40 --backend cuda --agent fb-transformer --window 64
 b 30 --backend cuda --agent hilp-stack --window 4
+log "torch reference (the other methods)"
+timeout 100 python3 benches/torch_reference/update.py --warmup 5 --iters 10 >> "$OUT/torch_update.jsonl" 2>> "$OUT/torch_update.err"
 log done

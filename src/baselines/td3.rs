@@ -28,6 +28,9 @@
 //! (incl. its memory); then, against the updated critic, the actor loss
 //! `L_π = −mean min(Q_1, Q_2)(X'_{t+1}(a))`, `a ~ π(Y_{t+1})` with the same smoothing noise
 //! (reparameterised through μ), stepping **only** the actor; then the Polyak target when due.
+//! As in FB ([`crate::fp::fb`]), one tracked π pass serves the target and the actor loss, and
+//! the actor loss scores the critic through its last memory step only
+//! ([`Td3Critic::forward_last_tracked`]).
 //! No gradient clipping by default (§1, §13.1). Metrics: `td3/critic_loss`, `td3/q_mean`
 //! (mean of both heads' Q on the dataset action) and, for continuous actions, `actor/loss`.
 //!

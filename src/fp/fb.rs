@@ -15,6 +15,14 @@
 //! orthonormality loss on F ∪ B, then the actor loss `−mean min_k F_k(X'(a), z)ᵀz` on π only
 //! (F gets gradients but is not stepped), element-wise gradient clamp ±1, Polyak targets.
 //!
+//! Two equivalences keep the update cheap without changing its value. The target's next action
+//! and the actor loss's action are the same actor on the same window `Y_{t+1}` (π is stepped
+//! only after both), so one tracked pass `π(Y_{t+1}, z)` serves both (detached for the
+//! target). And since `a` enters `X'(a)` only at the newest token, the actor loss scores F with
+//! detached parameters as a sequence pass over the first `L − 1` tokens plus one tracked memory
+//! step ([`ForwardNet::forward_last_tracked`]): its backward pass runs through one step of F's
+//! memory instead of `L`, and F receives no gradient from it (it is not stepped by it).
+//!
 //! Discrete actions (§11): no actor; `π(z) = argmax_a min_k F_k(X(a), z)ᵀz` over candidate
 //! actions substituted for the last action of the critic window; the target averages the
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.

@@ -19,7 +19,9 @@
 //! 3. ψ step: `y = ϕ(g_{t+1}) + γ_i·ψ̄_pick(X'_{t+1}(a'), z)` with `a'` the smoothed online actor
 //!    action and, per sample, the head with the smaller `ψ̄_kᵀz`; `L_ψ = MSE(ψ1, y) + MSE(ψ2, y)`
 //!    (or the `q_loss` variant on `ψ_kᵀz`).
-//! 4. Actor step `−mean min_k ψ_k(X'_{t+1}(a), z)ᵀz` on the next window, as FB.
+//! 4. Actor step `−mean min_k ψ_k(X'_{t+1}(a), z)ᵀz` on the next window, as FB (one tracked
+//!    π pass for target and actor loss; ψ scored through its last memory step only, see
+//!    [`super::fb`]).
 //! 5. ψ̄ ← Polyak. Every gradient is clamped element-wise to ±1 (`grad_clamp`).
 //!
 //! Decisions where the spec is open:
