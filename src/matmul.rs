@@ -9,7 +9,7 @@
 //! in element-wise f32 (`fpmem selftest --backend cuda` measured 2.4e-4 with TF32).
 //!
 //! [`matmul`] is `Tensor::matmul` unless TF32 is switched off — `FPMEM_TF32=off` in the
-//! environment, or [`set_tf32`]`(false)` — on a raw CubeCL backend ([`crate::cube`]), where it
+//! environment, or [`set_tf32`]`(false)` — on a raw CubeCL backend (`src/cube.rs`), where it
 //! runs cubek's register-tiled unit matmul (`Strategy::SimpleUnit`: f32 FMAs, no tensor cores),
 //! forward and backward (`dA = dC·Bᵀ`, `dB = Aᵀ·dC`, both f32 as well). The memory models use it
 //! for the products whose two modes compute differently: S4D's kernel convolution, initial-state

@@ -240,7 +240,8 @@ impl Default for FrameStack {
     }
 }
 
-/// A batch of history windows on the CPU (row-major flat vectors; see the [module docs](self)).
+/// A batch of history windows on the CPU (row-major flat vectors; see the module docs of
+/// `src/data/sampler.rs`).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct WindowBatch {
     /// `N`.
@@ -514,9 +515,9 @@ fn write_goal(dst: &mut [f32], obs_row: &[f32], cols: Option<&[usize]>) {
     }
 }
 
-/// Draws training batches from a [`Dataset`] (see the [module docs](self)), with its own seeded
-/// ChaCha8 generator. `D` is anything that borrows a dataset: `&Dataset`, `Arc<Dataset>`, or an
-/// owned `Dataset`.
+/// Draws training batches from a [`Dataset`] (see the module docs of `src/data/sampler.rs`),
+/// with its own seeded ChaCha8 generator. `D` is anything that borrows a dataset: `&Dataset`,
+/// `Arc<Dataset>`, or an owned `Dataset`.
 ///
 /// ```
 /// use fpmem::data::{Dataset, EpisodeBuilder, SamplerConfig, WindowSampler};

@@ -1,6 +1,6 @@
 //! `tanh(LayerNorm(x))`, the first layer's normalisation of [`super::nets::Pre`]
 //! (`algorithms.md` §3), as one fused operation on the raw CubeCL backends (see
-//! [`crate::cube`]): one launch forward and three backward (one row kernel of
+//! `src/cube.rs`): one launch forward and three backward (one row kernel of
 //! `ln_tanh_kernel.rs`, the two column sums for `dγ`, `dβ`) instead of Burn's ten forward
 //! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
 //! that backward. Elsewhere (and with `FPMEM_FUSED_LN=generic`) it is `tanh(norm.forward(x))`,

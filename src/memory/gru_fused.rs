@@ -1,5 +1,5 @@
 //! The fused GRU recurrence: the hidden-side loop of one GRU layer as two launches per time
-//! step (one matmul `h_{t−1} W_hh`, one element-wise gate kernel of [`super::gru_kernel`]) in
+//! step (one matmul `h_{t−1} W_hh`, one element-wise gate kernel of `gru_kernel.rs`) in
 //! the forward pass and two per step in the backward pass, instead of the dozen small ops per
 //! step (and their autodiff nodes) of the generic implementation in [`super::gru`].
 //!
@@ -10,9 +10,9 @@
 //! implementation, which stays the reference the tests compare against
 //! (`tests/gru_kernel.rs` on WGPU/llvmpipe, `fpmem selftest --backend cuda` on a GPU).
 //!
-//! The backward pass is written out by hand (see [`super::gru_kernel::gru_step_backward`]):
-//! per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the weight gradient
-//! `dW_hh = Σ_t h_{t−1}ᵀ dgh_t` is one matmul over all `L · N` rows after the loop and
+//! The backward pass is written out by hand (see `gru_step_backward` in
+//! `src/memory/gru_kernel.rs`): per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the
+//! weight gradient `dW_hh = Σ_t h_{t−1}ᵀ dgh_t` is one matmul over all `L · N` rows after the loop and
 //! `db_hh = Σ_t Σ_n dgh_t`.
 //!
 //! Decision (the spec leaves kernel design open): the matmuls stay Burn's (CubeCL's matmul,

@@ -5,7 +5,7 @@
 //! step (4 for the clamp, 7 for the moments, 4 for the update, 2 for the parameter, plus the
 //! bias corrections), each a kernel launch on a GPU; one FB-M update steps ≈ 60 parameter
 //! tensors in two optimisers, so ≈ 1,100 launches, and the Polyak average of F̄ and B̄ adds 3 per
-//! tensor. On the raw CubeCL backends (see [`crate::cube`]) each parameter's step here is **one
+//! tensor. On the raw CubeCL backends (see `src/cube.rs`) each parameter's step here is **one
 //! launch** (the kernels `adam_step` and `blend` of `src/optim/kernel.rs`). Elsewhere (ndarray,
 //! Burn's fusion backends) the same arithmetic runs as tensor operations in Burn's order, so on
 //! ndarray the result is bit-identical to Burn's `Adam` (tested).

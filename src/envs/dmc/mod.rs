@@ -12,7 +12,7 @@
 //! Occluded variants are named `walker-occluded`, `cheetah-occluded`, `quadruped-occluded`,
 //! `point_mass_maze-occluded`. Episodes are 1000 control steps, never terminated early; actions
 //! in `[-1, 1]` are mapped onto each actuator's control range; the state is the physics state
-//! `qpos ‖ qvel ‖ act`; the reward of [`ContextualEnv::step`](super::ContextualEnv::step) is the
+//! `qpos ‖ qvel ‖ act`; the reward of [`super::ContextualEnv::step`] is the
 //! first task's, and every task's reward can be recomputed from a stored state (relabelling).
 //!
 //! Needs the `mujoco` cargo feature and `bash scripts/setup-mujoco.sh`, which installs MuJoCo
@@ -80,7 +80,7 @@ pub enum QuadrupedMask {
     Strict,
 }
 
-/// The maze reward definition (`dmc.md` §6.3, [open]).
+/// The maze reward definition (`dmc.md` §6.3, \[open\]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MazeReward {
