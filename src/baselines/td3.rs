@@ -462,17 +462,21 @@ impl<B: AutodiffBackend> Td3<B> {
         let first_next = batch.next_positions.clone().sub_scalar(l as i64);
 
         // π(Y') once, tracked: the target's next action (detached) and the actor loss's action
-        // come from the same actor on the same windows (it is stepped only after both).
+        // come from the same actor on the same windows (it is stepped only after both). Discrete
+        // TD3 has no actor.
         let o_next = batch.next_observations.clone();
         let last_next = last(o_next.clone());
-        let mu_next = match &self.actor {
-            Some(actor) if discrete.is_none() => Some(actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-            )?),
-            _ => None,
-        };
+        let mu_next = self
+            .actor
+            .as_ref()
+            .map(|actor| {
+                actor.forward(
+                    pairs(o_next.clone(), batch.actions.clone()),
+                    first_next.clone(),
+                    last_next.clone(),
+                )
+            })
+            .transpose()?;
 
         // TD target (no gradient, inner backend).
         let o_next_in = batch.next_observations.clone().inner();

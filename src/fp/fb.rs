@@ -202,6 +202,20 @@ impl<B: Backend> ActorNet<B> {
         let h = history_and_task(&self.enc, &self.pre_z, y, first_step, obs_last, z)?;
         Ok(self.head.forward(h))
     }
+
+    /// `π(Y_{t+1}, z)` on the next actor window `pairs(o_next, a)` (`o_next: [N, L, n_o]`,
+    /// `a: [N, L, n_a]`, `first_next: [N]`, `z: [N, d]`) → `[N, n_a]`: the one pass whose
+    /// action serves both the target (detached) and the actor loss (see the module docs).
+    pub(crate) fn forward_next(
+        &self,
+        o_next: Tensor<B, 3>,
+        a: Tensor<B, 3>,
+        first_next: Tensor<B, 1, Int>,
+        z: Tensor<B, 2>,
+    ) -> Result<Tensor<B, 2>> {
+        let last_next = last(o_next.clone());
+        self.forward(pairs(o_next, a), first_next, last_next, z)
+    }
 }
 
 /// The widths of the windowed networks F / ψ and π (shared by FB and HILP, whose successor
@@ -422,18 +436,21 @@ impl<B: AutodiffBackend> Fb<B> {
 
         // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
         // action come from the same actor on the same windows (the actor is stepped only after
-        // both), so one forward pass serves both (§5.3).
+        // both), so one forward pass serves both (§5.3). Discrete FB has no actor.
         let o_next = batch.next_observations.clone();
         let last_next = last(o_next.clone());
-        let mu_next = match &self.actor {
-            Some(actor) if cfg.discrete_actions.is_none() => Some(actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-                z.clone(),
-            )?),
-            _ => None,
-        };
+        let mu_next = self
+            .actor
+            .as_ref()
+            .map(|actor| {
+                actor.forward_next(
+                    o_next.clone(),
+                    batch.actions.clone(),
+                    first_next.clone(),
+                    z.clone(),
+                )
+            })
+            .transpose()?;
 
         // Target M̄ (no gradient, inner backend).
         let o_next_in = batch.next_observations.clone().inner();

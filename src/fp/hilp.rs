@@ -437,18 +437,21 @@ impl<B: AutodiffBackend> Hilp<B> {
 
         // 3. ψ target (no gradient, inner backend).
         // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
-        // action (FB's sharing, `fb.rs`).
+        // action (FB's sharing, `fb.rs`). Discrete HILP has no actor.
         let o_next = batch.next_observations.clone();
         let last_next = last(o_next.clone());
-        let mu_next = match &self.actor {
-            Some(actor) if cfg.discrete_actions.is_none() => Some(actor.forward(
-                pairs(o_next.clone(), batch.actions.clone()),
-                first_next.clone(),
-                last_next.clone(),
-                z.clone(),
-            )?),
-            _ => None,
-        };
+        let mu_next = self
+            .actor
+            .as_ref()
+            .map(|actor| {
+                actor.forward_next(
+                    o_next.clone(),
+                    batch.actions.clone(),
+                    first_next.clone(),
+                    z.clone(),
+                )
+            })
+            .transpose()?;
         let o_next_in = o_next.clone().inner();
         let a_in = batch.actions.clone().inner();
         let last_next_in = last(o_next_in.clone());
