@@ -375,3 +375,64 @@ fn rollouts_take_one_z_per_environment() {
         "different seeds, different returns: {a:?}"
     );
 }
+
+#[test]
+fn traced_rollouts_record_the_episode_they_return() {
+    use fpmem::envs::Action;
+    use fpmem::eval::zero_shot::{MemoryMode, rollout, rollout_traced};
+    let (_, codec) = random_dataset("StatelessPendulumHard", 1, "trace");
+    let device = Default::default();
+    let agent = tiny_fb(&codec).init::<AB>(&device, 5).unwrap();
+    let make = || {
+        (0..3)
+            .map(|_| envs::make("StatelessPendulumHard", &EnvOptions::default()).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let seeds = [Some(7), Some(8), Some(9)];
+    let z = Tensor::<NdArray, 2>::from_data(TensorData::new(vec![0.5f32; 8], [1, 8]), &device);
+    for mode in [MemoryMode::Carried, MemoryMode::Recondition { window: 3 }] {
+        let plain = rollout(
+            &agent.policy(),
+            &codec,
+            &mut make(),
+            &seeds,
+            Some(z.clone()),
+            mode,
+            &device,
+        )
+        .unwrap();
+        let (returns, steps) = rollout_traced(
+            &agent.policy(),
+            &codec,
+            &mut make(),
+            &seeds,
+            Some(z.clone()),
+            mode,
+            &device,
+        )
+        .unwrap();
+        assert_eq!(plain, returns, "tracing does not change the rollouts");
+        // Pendulum only truncates, at step 100: 100 steps per rollout, in order.
+        assert_eq!(steps.len(), 3 * 100);
+        for (i, ret) in returns.iter().enumerate() {
+            let mine: Vec<_> = steps.iter().filter(|s| s.rollout == i).collect();
+            assert_eq!(mine.len(), 100);
+            assert!(mine.iter().enumerate().all(|(t, s)| s.t == t));
+            assert!(mine[..99].iter().all(|s| !s.done) && mine[99].done);
+            let sum: f64 = mine.iter().map(|s| s.reward).sum();
+            assert!((sum - ret).abs() < 1e-12, "rewards sum to the return");
+            // The first observation is the reset observation of that seed.
+            let mut env = envs::make("StatelessPendulumHard", &EnvOptions::default()).unwrap();
+            assert_eq!(mine[0].observation, env.reset(seeds[i]));
+            // Replaying the recorded actions in a fresh env reproduces the recorded steps.
+            for s in &mine {
+                let Action::Continuous(a) = &s.action else {
+                    panic!("Pendulum actions are continuous")
+                };
+                assert!(a.len() == 1 && (-2.0..=2.0).contains(&a[0]));
+                let step = env.step(&s.action).unwrap();
+                assert_eq!(step.reward, s.reward);
+            }
+        }
+    }
+}

@@ -29,6 +29,10 @@ pub struct EvalArgs {
     /// Evaluation index (varies the rollout seeds and label draws).
     #[arg(long, default_value_t = 1000)]
     pub index: u64,
+    /// Also write every step of every rollout (rollout, t, observation, action, reward, done;
+    /// environment units) to this JSONL file, to look at what the policy does.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
     /// Print one JSON line instead of text.
     #[arg(long)]
     pub json: bool,
@@ -64,10 +68,29 @@ pub fn run(args: EvalArgs) -> CliResult {
         cfg.z_labels = n;
     }
     cfg.validate()?;
-    let (step, returns) = crate::with_backend!(args.backend, |B, device| {
-        train::evaluate_checkpoint::<Autodiff<B>>(&cfg, &args.run, &device, args.index)
-            .map_err(Box::<dyn std::error::Error>::from)
+    let (step, returns, steps) = crate::with_backend!(args.backend, |B, device| {
+        if args.trace.is_some() {
+            train::evaluate_checkpoint_traced::<Autodiff<B>>(&cfg, &args.run, &device, args.index)
+        } else {
+            train::evaluate_checkpoint::<Autodiff<B>>(&cfg, &args.run, &device, args.index)
+                .map(|(step, returns)| (step, returns, Vec::new()))
+        }
+        .map_err(Box::<dyn std::error::Error>::from)
     })?;
+    if let Some(path) = &args.trace {
+        let mut text = String::new();
+        for s in &steps {
+            text.push_str(&serde_json::to_string(s)?);
+            text.push('\n');
+        }
+        crate::report::write_atomic_bytes(path, text.as_bytes())?;
+        eprintln!(
+            "{} steps of {} rollouts → {}",
+            steps.len(),
+            returns.len(),
+            path.display()
+        );
+    }
     let score = iqm(&returns)?;
     let ms = mean_std(&returns)?;
     if args.json {

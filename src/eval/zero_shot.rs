@@ -8,7 +8,7 @@
 //! rollouts run in lockstep as one batch.
 
 use crate::data::Dataset;
-use crate::envs::{ActionSpace, ContextualEnv};
+use crate::envs::{Action, ActionSpace, ContextualEnv};
 use crate::fp::Policy;
 use crate::fp::codec::{IoCodec, argmax};
 use crate::{Error, Result};
@@ -68,13 +68,32 @@ pub fn labelled_goals_with(
     Ok((goals, rewards))
 }
 
-/// One environment of a rollout batch with its history, return and running flag.
+/// One step of a traced rollout ([`rollout_traced`]), in environment units.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TraceStep {
+    /// Index of the rollout (its environment) in the batch.
+    pub rollout: usize,
+    /// Episode step of the action (0 for the action at the reset observation).
+    pub t: usize,
+    /// The observation the action was chosen at (raw, before encoding).
+    pub observation: Vec<f32>,
+    /// The action taken (a discrete index, or a continuous vector in the action box).
+    pub action: Action,
+    /// The environment's reward for this step.
+    pub reward: f64,
+    /// Whether the episode ended with this step (terminated or truncated).
+    pub done: bool,
+}
+
+/// One environment of a rollout batch with its history, return, running flag and (when
+/// traced) its current raw observation and recorded steps.
 struct Slot<'a> {
     i: usize,
     env: &'a mut Box<dyn ContextualEnv>,
     hist: &'a mut History,
     ret: &'a mut f64,
     run: &'a mut bool,
+    trace: Option<&'a mut (Vec<f32>, Vec<TraceStep>)>,
 }
 
 /// The last L encoded observations and previous actions of one rollout.
@@ -146,6 +165,47 @@ pub fn rollout<B: Backend, P: Policy<B>>(
     mode: MemoryMode,
     device: &B::Device,
 ) -> Result<Vec<f64>> {
+    Ok(rollout_impl(policy, codec, envs, seeds, z, mode, device, false)?.0)
+}
+
+/// [`rollout`] that also records every step (observation, action, reward) of every rollout,
+/// for looking at what a policy does: the same returns, and the steps ordered by rollout, then
+/// time.
+///
+/// ```no_run
+/// # use fpmem::eval::zero_shot::{rollout_traced, MemoryMode, TraceStep};
+/// # fn show(steps: &[TraceStep]) {
+/// for s in steps.iter().filter(|s| s.rollout == 0) {
+///     println!("t {:3}  action {:?}  reward {:+.4}", s.t, s.action, s.reward);
+/// }
+/// # }
+/// ```
+///
+/// # Errors
+/// As [`rollout`].
+pub fn rollout_traced<B: Backend, P: Policy<B>>(
+    policy: &P,
+    codec: &IoCodec,
+    envs: &mut [Box<dyn ContextualEnv>],
+    seeds: &[Option<u64>],
+    z: Option<Tensor<B, 2>>,
+    mode: MemoryMode,
+    device: &B::Device,
+) -> Result<(Vec<f64>, Vec<TraceStep>)> {
+    rollout_impl(policy, codec, envs, seeds, z, mode, device, true)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn rollout_impl<B: Backend, P: Policy<B>>(
+    policy: &P,
+    codec: &IoCodec,
+    envs: &mut [Box<dyn ContextualEnv>],
+    seeds: &[Option<u64>],
+    z: Option<Tensor<B, 2>>,
+    mode: MemoryMode,
+    device: &B::Device,
+    trace: bool,
+) -> Result<(Vec<f64>, Vec<TraceStep>)> {
     let n = envs.len();
     let window = match mode {
         MemoryMode::Recondition { window } => window,
@@ -161,6 +221,8 @@ pub fn rollout<B: Backend, P: Policy<B>>(
     let mut hist: Vec<History> = (0..n).map(|_| History::new(window, ow, aw)).collect();
     let mut returns = vec![0.0; n];
     let mut running = vec![true; n];
+    // Per environment when traced: its current raw observation and its recorded steps.
+    let mut traces: Vec<(Vec<f32>, Vec<TraceStep>)> = Vec::new();
     let zero_action = vec![0.0; aw];
     let mut enc = Vec::with_capacity(ow);
     // One thread per 8 environments at most (small batches, e.g. POPGym's 10 rollouts, stay on
@@ -174,7 +236,12 @@ pub fn rollout<B: Backend, P: Policy<B>>(
         enc.clear();
         codec.encode_obs_into(&obs, &mut enc);
         hist[i].push(&enc, &zero_action);
+        if trace {
+            traces.push((obs, Vec::new()));
+        }
     }
+    let mut trace_slots = traces.iter_mut().map(Some).collect::<Vec<_>>();
+    trace_slots.resize_with(n, || None);
     let zb = match z {
         Some(z) if z.dims()[0] == 1 => Some(z.repeat_dim(0, n)),
         Some(z) if z.dims()[0] == n => Some(z),
@@ -225,13 +292,15 @@ pub fn rollout<B: Backend, P: Policy<B>>(
             .iter_mut()
             .zip(hist.iter_mut())
             .zip(returns.iter_mut().zip(running.iter_mut()))
+            .zip(trace_slots.iter_mut())
             .enumerate()
-            .map(|(i, ((env, hist), (ret, run)))| Slot {
+            .map(|(i, (((env, hist), (ret, run)), trace))| Slot {
                 i,
                 env,
                 hist,
                 ret,
                 run,
+                trace: trace.as_deref_mut(),
             })
             .collect();
         let step_all = |slots: &mut [Slot<'_>]| -> Result<()> {
@@ -248,7 +317,18 @@ pub fn rollout<B: Backend, P: Policy<B>>(
                 };
                 let step = slot.env.step(&action)?;
                 *slot.ret += step.reward;
-                if step.terminated || step.truncated {
+                let done = step.terminated || step.truncated;
+                if let Some((obs, steps)) = slot.trace.as_deref_mut() {
+                    steps.push(TraceStep {
+                        rollout: slot.i,
+                        t: slot.hist.t as usize,
+                        observation: std::mem::replace(obs, step.observation.clone()),
+                        action,
+                        reward: step.reward,
+                        done,
+                    });
+                }
+                if done {
                     *slot.run = false;
                     continue;
                 }
@@ -275,5 +355,5 @@ pub fn rollout<B: Backend, P: Policy<B>>(
             step_all(&mut items)?;
         }
     }
-    Ok(returns)
+    Ok((returns, traces.into_iter().flat_map(|(_, s)| s).collect()))
 }

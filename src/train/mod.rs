@@ -26,7 +26,9 @@ use crate::cli::progress;
 use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
-use crate::eval::zero_shot::{MemoryMode, labelled_goals, labelled_goals_with, rollout};
+use crate::eval::zero_shot::{
+    MemoryMode, TraceStep, labelled_goals, labelled_goals_with, rollout, rollout_traced,
+};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
@@ -138,7 +140,7 @@ pub fn evaluate_cells<B: AutodiffBackend, A: Agent<B>>(
         )?;
         labelled.push((labels, options));
     }
-    score_cells(agent, cfg, codec, labelled, eval_index)
+    Ok(score_cells(agent, cfg, codec, labelled, eval_index, false)?.0)
 }
 
 /// What a finished run reports.
@@ -342,15 +344,42 @@ pub fn evaluate<B: AutodiffBackend, A: Agent<B>>(
     ds: &Dataset,
     eval_index: u64,
 ) -> Result<Vec<f64>> {
+    Ok(evaluate_impl(agent, cfg, codec, ds, eval_index, false)?.0)
+}
+
+/// [`evaluate`] that also records every step of every rollout
+/// ([`crate::eval::zero_shot::rollout_traced`]).
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_traced<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    ds: &Dataset,
+    eval_index: u64,
+) -> Result<(Vec<f64>, Vec<TraceStep>)> {
+    evaluate_impl(agent, cfg, codec, ds, eval_index, true)
+}
+
+fn evaluate_impl<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    cfg: &TrainConfig,
+    codec: &IoCodec,
+    ds: &Dataset,
+    eval_index: u64,
+    trace: bool,
+) -> Result<(Vec<f64>, Vec<TraceStep>)> {
     let labels = labelled_goals(ds, codec, cfg.z_labels, cfg.seed ^ (0xE7A1 + eval_index))?;
-    let mut cells = score_cells(
+    let (mut cells, steps) = score_cells(
         agent,
         cfg,
         codec,
         vec![(labels, cfg.env_options())],
         eval_index,
+        trace,
     )?;
-    Ok(cells.pop().unwrap_or_default())
+    Ok((cells.pop().unwrap_or_default(), steps))
 }
 
 /// Reward-labelled goals: `[n, n_g]` row-major and `[n]`.
@@ -385,16 +414,17 @@ fn memory_mode(cfg: &TrainConfig) -> MemoryMode {
 /// Per cell, z from its reward-labelled goals and `cfg.eval_rollouts` zero-shot rollouts in
 /// environments built with its options (reset seeds [`rollout_seed`]), in the memory mode
 /// `cfg.eval_memory`; every cell's rollouts are stepped in one batch. Each cell's returns, in
-/// order.
+/// order, and (with `trace`) every step of every rollout.
 fn score_cells<B: AutodiffBackend, A: Agent<B>>(
     agent: &A,
     cfg: &TrainConfig,
     codec: &IoCodec,
     cells: Vec<(Labels, EnvOptions)>,
     eval_index: u64,
-) -> Result<Vec<Vec<f64>>> {
+    trace: bool,
+) -> Result<(Vec<Vec<f64>>, Vec<TraceStep>)> {
     if cells.is_empty() {
-        return Ok(Vec::new());
+        return Ok((Vec::new(), Vec::new()));
     }
     let device = agent.device().clone();
     let mut zs = Vec::with_capacity(cells.len());
@@ -410,19 +440,19 @@ fn score_cells<B: AutodiffBackend, A: Agent<B>>(
         }
     }
     let z = (!zs.is_empty()).then(|| Tensor::cat(zs, 0));
-    let returns = rollout(
-        &agent.policy(),
-        codec,
-        &mut envs,
-        &seeds,
-        z,
-        memory_mode(cfg),
-        &device,
-    )?;
-    Ok(returns
+    let policy = agent.policy();
+    let mode = memory_mode(cfg);
+    let (returns, steps) = if trace {
+        rollout_traced(&policy, codec, &mut envs, &seeds, z, mode, &device)?
+    } else {
+        let r = rollout(&policy, codec, &mut envs, &seeds, z, mode, &device)?;
+        (r, Vec::new())
+    };
+    let cells = returns
         .chunks(cfg.eval_rollouts)
         .map(<[f64]>::to_vec)
-        .collect())
+        .collect();
+    Ok((cells, steps))
 }
 
 /// Runs training into `dir` on `device` from step 0 (files of an earlier run in `dir` are
@@ -668,6 +698,31 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
     device: &B::Device,
     eval_index: u64,
 ) -> Result<(u64, Vec<f64>)> {
+    let (step, returns, _) = checkpoint_eval::<B>(cfg, dir, device, eval_index, false)?;
+    Ok((step, returns))
+}
+
+/// [`evaluate_checkpoint`] that also records every step of every rollout (`fpmem eval
+/// --trace`): the checkpoint's step, the returns, and the steps ordered by rollout, then time.
+///
+/// # Errors
+/// As [`evaluate_checkpoint`].
+pub fn evaluate_checkpoint_traced<B: AutodiffBackend>(
+    cfg: &TrainConfig,
+    dir: &Path,
+    device: &B::Device,
+    eval_index: u64,
+) -> Result<(u64, Vec<f64>, Vec<TraceStep>)> {
+    checkpoint_eval::<B>(cfg, dir, device, eval_index, true)
+}
+
+fn checkpoint_eval<B: AutodiffBackend>(
+    cfg: &TrainConfig,
+    dir: &Path,
+    device: &B::Device,
+    eval_index: u64,
+    trace: bool,
+) -> Result<(u64, Vec<f64>, Vec<TraceStep>)> {
     let Some(step) = checkpoint_step(dir)? else {
         return Err(Error::InvalidConfig(format!(
             "{} has no checkpoint (checkpoint/step)",
@@ -682,12 +737,20 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
         ds: &'a Dataset,
         ckpt: PathBuf,
         eval_index: u64,
+        trace: bool,
     }
     impl<B: AutodiffBackend> AgentTask<B> for EvalTask<'_> {
-        type Output = Vec<f64>;
-        fn run<A: Agent<B>>(self, mut agent: A) -> Result<Vec<f64>> {
+        type Output = (Vec<f64>, Vec<TraceStep>);
+        fn run<A: Agent<B>>(self, mut agent: A) -> Result<Self::Output> {
             agent.load(&self.ckpt)?;
-            evaluate(&agent, self.cfg, self.codec, self.ds, self.eval_index)
+            evaluate_impl(
+                &agent,
+                self.cfg,
+                self.codec,
+                self.ds,
+                self.eval_index,
+                self.trace,
+            )
         }
     }
     let task = EvalTask {
@@ -696,9 +759,10 @@ pub fn evaluate_checkpoint<B: AutodiffBackend>(
         ds: &ds,
         ckpt: dir.join(CHECKPOINT),
         eval_index,
+        trace,
     };
-    let returns = with_agent::<B, _>(cfg, Widths::of(&codec), device, cfg.seed, task)?;
-    Ok((step, returns))
+    let (returns, steps) = with_agent::<B, _>(cfg, Widths::of(&codec), device, cfg.seed, task)?;
+    Ok((step, returns, steps))
 }
 
 /// The loop itself, for any [`Agent`].
