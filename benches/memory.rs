@@ -23,7 +23,8 @@
 //!   runs 3 untimed iterations first (JIT compilation and autotuning take tens of seconds).
 //!   Three CUDA variants (`FPMEM_BENCH_CUDA`): `cuda` (no op fusion, fused GRU kernels),
 //!   `cuda-generic` (no op fusion, generic GRU loop), `cuda-fusion` (Burn's stock `Cuda`).
-//!   `FPMEM_BENCH_KINDS=gru,s4d` restricts the models.
+//!   `FPMEM_BENCH_KINDS=gru,s4d` restricts the models; `FPMEM_BENCH_SECONDS` sets the
+//!   measurement time per benchmark (default 10 s).
 //!
 //! Side-by-side: `benches/torch_reference/memory.py` measures PyTorch (cuDNN `nn.GRU`) at the
 //! same shapes.
@@ -193,10 +194,17 @@ fn bench_cuda(c: &mut Criterion) {
             width: 512,
         })
         .collect();
+    // `FPMEM_BENCH_SECONDS` (default 10): criterion's measurement time per benchmark, for
+    // device calls too short for 20 benchmarks × 13 s (warm-up is a third of it, at least 1 s).
+    let seconds = std::env::var("FPMEM_BENCH_SECONDS")
+        .ok()
+        .and_then(|s| s.parse::<u64>().ok())
+        .filter(|&s| s > 0)
+        .unwrap_or(10);
     let timing = Timing {
         sample_size: 10,
-        warm_up: Duration::from_secs(3),
-        measurement: Duration::from_secs(10),
+        warm_up: Duration::from_secs((seconds / 3).max(1)),
+        measurement: Duration::from_secs(seconds),
         untimed: 3,
     };
     let variants = std::env::var("FPMEM_BENCH_CUDA")
