@@ -118,6 +118,56 @@ fn resume_continues_from_the_checkpoint_and_drops_later_records() {
 }
 
 #[test]
+fn extend_trains_a_finished_run_on_and_refuses_to_shorten_it() {
+    let _guard = serial();
+    let dir = tempdir("extend");
+    let cfg = micro("StatelessPendulumHard");
+    let device = Default::default();
+    train::run::<AB>(&cfg, &dir, &device).unwrap();
+    let before = std::fs::read_to_string(dir.join("evals.jsonl")).unwrap();
+
+    // Shorter than the checkpoint (40): refused, nothing touched.
+    let err = train::extend::<AB>(&dir, 30, &device).unwrap_err();
+    assert!(
+        matches!(err, Error::InvalidConfig(_)) && err.to_string().contains("step 40"),
+        "{err}"
+    );
+    let stored = TrainConfig::from_toml_file(&dir.join("config.toml"), &cfg).unwrap();
+    assert_eq!(stored.steps, 40);
+
+    // Longer: the records so far are kept, two more evaluations follow, and the stored
+    // configuration now says 60 steps (a later plain resume is then a no-op).
+    let summary = train::extend::<AB>(&dir, 60, &device).unwrap();
+    assert_eq!(
+        summary.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
+        vec![0, 20, 40, 60]
+    );
+    let after = std::fs::read_to_string(dir.join("evals.jsonl")).unwrap();
+    assert!(after.starts_with(&before), "earlier evaluations unchanged");
+    assert_eq!(
+        steps_of(&dir.join("metrics.jsonl")),
+        vec![10, 20, 30, 40, 50, 60]
+    );
+    let stored = TrainConfig::from_toml_file(&dir.join("config.toml"), &cfg).unwrap();
+    assert_eq!(stored.steps, 60);
+    assert_eq!(
+        std::fs::read_to_string(dir.join("checkpoint/step"))
+            .unwrap()
+            .trim(),
+        "60"
+    );
+    // A directory without a run is an error, not a fresh run.
+    let empty = tempdir("extend-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(matches!(
+        train::extend::<AB>(&empty, 10, &device),
+        Err(Error::InvalidConfig(_))
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&empty);
+}
+
+#[test]
 fn resume_needs_a_run_directory() {
     let _guard = serial();
     let dir = tempdir("nothing");
@@ -193,6 +243,30 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
     );
     let again = sweep::run_grid::<AB>(&runs, 2, &device, &|_, _| {});
     assert!(again.iter().all(|o| *o == RunOutcome::Skipped), "{again:?}");
+    // The same grid with more steps trains the finished runs on (one run is enough to check),
+    // and the same grid with another setting is refused rather than mixed in.
+    let mut longer = runs[..1].to_vec();
+    longer[0].config.steps = 30;
+    let on = sweep::run_grid::<AB>(&longer, 1, &device, &|_, _| {});
+    assert!(matches!(on[0], RunOutcome::Finished(_)), "{on:?}");
+    let evals = std::fs::read_to_string(longer[0].dir.join("evals.jsonl")).unwrap();
+    let steps: Vec<u64> = evals
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(steps, [0, 10, 20, 30]);
+    let mut other = longer.clone();
+    other[0].config.steps = 40;
+    other[0].config.gamma = 0.9;
+    let refused = sweep::run_grid::<AB>(&other, 1, &device, &|_, _| {});
+    assert!(
+        matches!(&refused[0], RunOutcome::Failed(e) if e.contains("another configuration")),
+        "{refused:?}"
+    );
 
     let loaded = fpmem::report::load_runs(std::slice::from_ref(&out)).unwrap();
     assert_eq!(loaded.len(), 6);

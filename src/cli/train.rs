@@ -39,7 +39,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub dataset: Option<PathBuf>,
     /// Continue the run in `--out` from its last checkpoint, with its stored configuration
-    /// (no other configuration flag may be given).
+    /// (no other configuration flag may be given, except `--steps N` to train a run on to N
+    /// steps in all, e.g. to lengthen a finished run).
     #[arg(long)]
     pub resume: bool,
     /// Run directory.
@@ -81,13 +82,19 @@ impl TrainArgs {
     }
 }
 
-/// Continues the run in `out` on `backend`.
+/// Continues the run in `out` on `backend`; with `steps`, on to that many steps in all
+/// ([`train::extend`]).
 pub fn resume_on(
     out: &std::path::Path,
+    steps: Option<u64>,
     backend: BackendKind,
 ) -> Result<RunSummary, Box<dyn std::error::Error>> {
     crate::with_backend!(backend, |B, device| {
-        train::resume::<Autodiff<B>>(out, &device).map_err(Box::<dyn std::error::Error>::from)
+        match steps {
+            Some(n) => train::extend::<Autodiff<B>>(out, n, &device),
+            None => train::resume::<Autodiff<B>>(out, &device),
+        }
+        .map_err(Box::<dyn std::error::Error>::from)
     })
 }
 
@@ -150,19 +157,18 @@ pub fn run(args: TrainArgs) -> CliResult {
             || args.agent.is_some()
             || args.env.is_some()
             || args.memory.is_some()
-            || args.steps.is_some()
             || args.seed.is_some()
             || args.dataset.is_some()
         {
             return Err(
                 "--resume continues with the run's stored config.toml; give only --out \
-                        (and --backend)"
+                        (and --backend, or --steps to train on to that many steps)"
                     .into(),
             );
         }
+        let summary = resume_on(&args.out, args.steps, args.backend)?;
         let path = args.out.join("config.toml");
         let cfg = TrainConfig::from_toml_file(&path, &TrainConfig::default())?;
-        let summary = resume_on(&args.out, args.backend)?;
         report(&cfg, &summary)?;
         return Ok(0);
     }

@@ -509,6 +509,58 @@ pub fn resume<B: AutodiffBackend>(dir: &Path, device: &B::Device) -> Result<RunS
     dispatch::<B>(&cfg, dir, device, step)
 }
 
+/// Trains the run in `dir` on to `steps` learning steps in all (`fpmem train --resume
+/// --steps N`): stores `steps` in its `config.toml` (atomically), then [`resume`]s. Every other
+/// setting stays the run's own, and the records so far are kept, so a finished run can be
+/// lengthened without starting again.
+///
+/// ```no_run
+/// # use burn::backend::{Autodiff, NdArray};
+/// # fn main() -> fpmem::Result<()> {
+/// let summary = fpmem::train::extend::<Autodiff<NdArray>>(
+///     std::path::Path::new("runs/pd"),
+///     10_000,
+///     &Default::default(),
+/// )?;
+/// println!("best IQM {:.3}", summary.best_iqm);
+/// # Ok(())
+/// # }
+/// ```
+///
+/// # Errors
+/// [`Error::InvalidConfig`] when `dir` holds no run or `steps` is below the step of its
+/// checkpoint (a run cannot be shortened: its later records would describe networks that no
+/// longer exist); otherwise as [`resume`].
+pub fn extend<B: AutodiffBackend>(
+    dir: &Path,
+    steps: u64,
+    device: &B::Device,
+) -> Result<RunSummary> {
+    let cfg_path = dir.join("config.toml");
+    if !cfg_path.exists() {
+        return Err(Error::InvalidConfig(format!(
+            "{} holds no run to extend (no config.toml)",
+            dir.display()
+        )));
+    }
+    let mut cfg = TrainConfig::from_toml_file(&cfg_path, &TrainConfig::default())?;
+    if let Some(at) = checkpoint_step(dir)?
+        && steps < at
+    {
+        return Err(Error::InvalidConfig(format!(
+            "{}: the checkpoint is at step {at}; --steps {steps} would shorten the run \
+             (give at least {at})",
+            dir.display()
+        )));
+    }
+    cfg.steps = steps;
+    cfg.validate()?;
+    let text = toml::to_string(&cfg)
+        .map_err(|e| Error::InvalidConfig(format!("cannot write the configuration: {e}")))?;
+    write_atomic(&cfg_path, &text)?;
+    resume::<B>(dir, device)
+}
+
 const CHECKPOINT: &str = "checkpoint";
 const CHECKPOINT_NEW: &str = "checkpoint.new";
 const CHECKPOINT_OLD: &str = "checkpoint.old";

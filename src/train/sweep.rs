@@ -3,7 +3,8 @@
 //!
 //! Re-running the same command skips finished runs (their checkpoint is at the last step),
 //! resumes interrupted ones from their checkpoint ([`super::resume`]) and starts the rest, so an
-//! interruption never loses finished work. Every environment's dataset is collected once into
+//! interruption never loses finished work. Re-running it with a larger `--steps` (and nothing
+//! else changed) trains the finished runs on from their checkpoints ([`super::extend`]). Every environment's dataset is collected once into
 //! `out/datasets/` (random policy, seed 0) and shared by all methods and seeds, as one dataset
 //! per environment in the paper.
 //!
@@ -153,7 +154,8 @@ pub fn is_finished(dir: &Path, steps: u64) -> bool {
 
 /// Trains every run of `runs` on `jobs` worker threads (each run on `device`), calling
 /// `on_done(index, outcome)` as runs end. A run whose directory already holds this
-/// configuration resumes; one holding another configuration is an error for that run.
+/// configuration resumes, one holding it with fewer steps is trained on to `steps`; one holding
+/// another configuration is an error for that run.
 pub fn run_grid<B: AutodiffBackend>(
     runs: &[GridRun],
     jobs: usize,
@@ -196,6 +198,16 @@ fn run_one<B: AutodiffBackend>(run: &GridRun, device: &B::Device) -> RunOutcome 
     let result = if stored.exists() && run.dir.join("checkpoint").join("step").exists() {
         match TrainConfig::from_toml_file(&stored, &TrainConfig::default()) {
             Ok(old) if &old == cfg => super::resume::<B>(&run.dir, device),
+            // The same run with more steps asked for: train it on (`--steps` raised).
+            Ok(old)
+                if old.steps < cfg.steps
+                    && TrainConfig {
+                        steps: cfg.steps,
+                        ..old.clone()
+                    } == *cfg =>
+            {
+                super::extend::<B>(&run.dir, cfg.steps, device)
+            }
             Ok(_) => Err(Error::InvalidConfig(format!(
                 "{} holds a run of another configuration; remove it or use another --out",
                 run.dir.display()
