@@ -249,16 +249,10 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
     longer[0].config.steps = 30;
     let on = sweep::run_grid::<AB>(&longer, 1, &device, &|_, _| {});
     assert!(matches!(on[0], RunOutcome::Finished(_)), "{on:?}");
-    let evals = std::fs::read_to_string(longer[0].dir.join("evals.jsonl")).unwrap();
-    let steps: Vec<u64> = evals
-        .lines()
-        .map(|l| {
-            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
-                .as_u64()
-                .unwrap()
-        })
-        .collect();
-    assert_eq!(steps, [0, 10, 20, 30]);
+    assert_eq!(
+        steps_of(&longer[0].dir.join("evals.jsonl")),
+        [0, 10, 20, 30]
+    );
     let mut other = longer.clone();
     other[0].config.steps = 40;
     other[0].config.gamma = 0.9;

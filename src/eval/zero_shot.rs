@@ -195,8 +195,9 @@ pub fn rollout_traced<B: Backend, P: Policy<B>>(
     rollout_impl(policy, codec, envs, seeds, z, mode, device, true)
 }
 
+/// [`rollout`] (`trace` false: no steps) or [`rollout_traced`] (`trace` true).
 #[allow(clippy::too_many_arguments)]
-fn rollout_impl<B: Backend, P: Policy<B>>(
+pub(crate) fn rollout_impl<B: Backend, P: Policy<B>>(
     policy: &P,
     codec: &IoCodec,
     envs: &mut [Box<dyn ContextualEnv>],
@@ -222,7 +223,7 @@ fn rollout_impl<B: Backend, P: Policy<B>>(
     let mut returns = vec![0.0; n];
     let mut running = vec![true; n];
     // Per environment when traced: its current raw observation and its recorded steps.
-    let mut traces: Vec<(Vec<f32>, Vec<TraceStep>)> = Vec::new();
+    let mut traces: Vec<Option<(Vec<f32>, Vec<TraceStep>)>> = Vec::with_capacity(n);
     let zero_action = vec![0.0; aw];
     let mut enc = Vec::with_capacity(ow);
     // One thread per 8 environments at most (small batches, e.g. POPGym's 10 rollouts, stay on
@@ -236,12 +237,8 @@ fn rollout_impl<B: Backend, P: Policy<B>>(
         enc.clear();
         codec.encode_obs_into(&obs, &mut enc);
         hist[i].push(&enc, &zero_action);
-        if trace {
-            traces.push((obs, Vec::new()));
-        }
+        traces.push(trace.then(|| (obs, Vec::new())));
     }
-    let mut trace_slots = traces.iter_mut().map(Some).collect::<Vec<_>>();
-    trace_slots.resize_with(n, || None);
     let zb = match z {
         Some(z) if z.dims()[0] == 1 => Some(z.repeat_dim(0, n)),
         Some(z) if z.dims()[0] == n => Some(z),
@@ -292,7 +289,7 @@ fn rollout_impl<B: Backend, P: Policy<B>>(
             .iter_mut()
             .zip(hist.iter_mut())
             .zip(returns.iter_mut().zip(running.iter_mut()))
-            .zip(trace_slots.iter_mut())
+            .zip(traces.iter_mut())
             .enumerate()
             .map(|(i, (((env, hist), (ret, run)), trace))| Slot {
                 i,
@@ -300,7 +297,7 @@ fn rollout_impl<B: Backend, P: Policy<B>>(
                 hist,
                 ret,
                 run,
-                trace: trace.as_deref_mut(),
+                trace: trace.as_mut(),
             })
             .collect();
         let step_all = |slots: &mut [Slot<'_>]| -> Result<()> {
@@ -355,5 +352,8 @@ fn rollout_impl<B: Backend, P: Policy<B>>(
             step_all(&mut items)?;
         }
     }
-    Ok((returns, traces.into_iter().flat_map(|(_, s)| s).collect()))
+    Ok((
+        returns,
+        traces.into_iter().flatten().flat_map(|(_, s)| s).collect(),
+    ))
 }

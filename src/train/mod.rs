@@ -27,7 +27,7 @@ use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
 use crate::eval::zero_shot::{
-    MemoryMode, TraceStep, labelled_goals, labelled_goals_with, rollout, rollout_traced,
+    MemoryMode, TraceStep, labelled_goals, labelled_goals_with, rollout_impl,
 };
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
@@ -440,14 +440,16 @@ fn score_cells<B: AutodiffBackend, A: Agent<B>>(
         }
     }
     let z = (!zs.is_empty()).then(|| Tensor::cat(zs, 0));
-    let policy = agent.policy();
-    let mode = memory_mode(cfg);
-    let (returns, steps) = if trace {
-        rollout_traced(&policy, codec, &mut envs, &seeds, z, mode, &device)?
-    } else {
-        let r = rollout(&policy, codec, &mut envs, &seeds, z, mode, &device)?;
-        (r, Vec::new())
-    };
+    let (returns, steps) = rollout_impl(
+        &agent.policy(),
+        codec,
+        &mut envs,
+        &seeds,
+        z,
+        memory_mode(cfg),
+        &device,
+        trace,
+    )?;
     let cells = returns
         .chunks(cfg.eval_rollouts)
         .map(<[f64]>::to_vec)
@@ -468,8 +470,7 @@ pub fn run<B: AutodiffBackend>(
 ) -> Result<RunSummary> {
     cfg.validate()?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let cfg_text = toml::to_string(cfg).map_err(|e| Error::InvalidConfig(e.to_string()))?;
-    write_atomic(&dir.join("config.toml"), &cfg_text)?;
+    write_config(dir, cfg)?;
     for name in ["metrics.jsonl", "evals.jsonl", "evals_grid.jsonl"] {
         let p = dir.join(name);
         if p.exists() {
@@ -492,21 +493,44 @@ pub fn run<B: AutodiffBackend>(
 /// [`Error::InvalidConfig`] when `dir` holds no run; [`Error::BadCheckpoint`] for a corrupt
 /// checkpoint; otherwise as [`run`].
 pub fn resume<B: AutodiffBackend>(dir: &Path, device: &B::Device) -> Result<RunSummary> {
+    let cfg = stored_config(dir, "resume")?;
+    continue_from::<B>(&cfg, dir, device, checkpoint_step(dir)?)
+}
+
+/// The configuration stored in the run directory `dir`; an error naming `verb` when `dir`
+/// holds no run.
+fn stored_config(dir: &Path, verb: &str) -> Result<TrainConfig> {
     let cfg_path = dir.join("config.toml");
     if !cfg_path.exists() {
         return Err(Error::InvalidConfig(format!(
-            "{} holds no run to resume (no config.toml)",
+            "{} holds no run to {verb} (no config.toml)",
             dir.display()
         )));
     }
-    let cfg = TrainConfig::from_toml_file(&cfg_path, &TrainConfig::default())?;
-    let Some(step) = checkpoint_step(dir)? else {
-        return run::<B>(&cfg, dir, device);
+    TrainConfig::from_toml_file(&cfg_path, &TrainConfig::default())
+}
+
+/// Writes `cfg` as the run directory's `config.toml` (atomically).
+fn write_config(dir: &Path, cfg: &TrainConfig) -> Result<()> {
+    let text = toml::to_string(cfg).map_err(|e| Error::InvalidConfig(e.to_string()))?;
+    write_atomic(&dir.join("config.toml"), &text)
+}
+
+/// Trains the run in `dir` with `cfg` on from its checkpoint at `step` (from scratch without
+/// one), dropping the records after that step.
+fn continue_from<B: AutodiffBackend>(
+    cfg: &TrainConfig,
+    dir: &Path,
+    device: &B::Device,
+    step: Option<u64>,
+) -> Result<RunSummary> {
+    let Some(step) = step else {
+        return run::<B>(cfg, dir, device);
     };
     truncate_jsonl(&dir.join("metrics.jsonl"), step)?;
     truncate_jsonl(&dir.join("evals.jsonl"), step)?;
     truncate_jsonl(&dir.join("evals_grid.jsonl"), step)?;
-    dispatch::<B>(&cfg, dir, device, step)
+    dispatch::<B>(cfg, dir, device, step)
 }
 
 /// Trains the run in `dir` on to `steps` learning steps in all (`fpmem train --resume
@@ -536,15 +560,9 @@ pub fn extend<B: AutodiffBackend>(
     steps: u64,
     device: &B::Device,
 ) -> Result<RunSummary> {
-    let cfg_path = dir.join("config.toml");
-    if !cfg_path.exists() {
-        return Err(Error::InvalidConfig(format!(
-            "{} holds no run to extend (no config.toml)",
-            dir.display()
-        )));
-    }
-    let mut cfg = TrainConfig::from_toml_file(&cfg_path, &TrainConfig::default())?;
-    if let Some(at) = checkpoint_step(dir)?
+    let mut cfg = stored_config(dir, "extend")?;
+    let step = checkpoint_step(dir)?;
+    if let Some(at) = step
         && steps < at
     {
         return Err(Error::InvalidConfig(format!(
@@ -555,10 +573,8 @@ pub fn extend<B: AutodiffBackend>(
     }
     cfg.steps = steps;
     cfg.validate()?;
-    let text = toml::to_string(&cfg)
-        .map_err(|e| Error::InvalidConfig(format!("cannot write the configuration: {e}")))?;
-    write_atomic(&cfg_path, &text)?;
-    resume::<B>(dir, device)
+    write_config(dir, &cfg)?;
+    continue_from::<B>(&cfg, dir, device, step)
 }
 
 const CHECKPOINT: &str = "checkpoint";
