@@ -94,10 +94,13 @@ pub(crate) fn elementwise_dims<R: burn_cubecl::CubeRuntime>(
     (cubecl::calculate_cube_count_elemwise(client, n, dim), dim)
 }
 
-/// A process-wide on/off switch of one fast path: on unless the environment variable `env`
-/// is `generic` or `off` (read once), or until [`Switch::set`] overrides it.
+/// A process-wide on/off switch of one fast path, read once from the environment variable
+/// `env` until [`Switch::set`] overrides it. A switch made with [`Switch::new`] is on unless
+/// `env` is `generic` or `off`; one made with [`Switch::new_off`] is off unless `env` is
+/// `fused` or `on`.
 pub(crate) struct Switch {
     env: &'static str,
+    default_on: bool,
     state: AtomicU8,
     from_env: OnceLock<bool>,
 }
@@ -107,10 +110,22 @@ const ON: u8 = 1;
 const OFF: u8 = 2;
 
 impl Switch {
-    /// A switch read from `env`.
+    /// A switch that is on unless `env` says `generic` or `off`.
     pub(crate) const fn new(env: &'static str) -> Self {
         Switch {
             env,
+            default_on: true,
+            state: AtomicU8::new(UNSET),
+            from_env: OnceLock::new(),
+        }
+    }
+
+    /// A switch that is off unless `env` says `fused` or `on`: a fast path that measured slower
+    /// than the generic one, kept for comparison and later work.
+    pub(crate) const fn new_off(env: &'static str) -> Self {
+        Switch {
+            env,
+            default_on: false,
             state: AtomicU8::new(UNSET),
             from_env: OnceLock::new(),
         }
@@ -128,10 +143,35 @@ impl Switch {
             ON => true,
             OFF => false,
             _ => *self.from_env.get_or_init(|| {
-                !std::env::var(self.env).is_ok_and(|v| {
-                    v.eq_ignore_ascii_case("generic") || v.eq_ignore_ascii_case("off")
-                })
+                let value = std::env::var(self.env).unwrap_or_default();
+                let is = |word: &str| value.eq_ignore_ascii_case(word);
+                if self.default_on {
+                    !(is("generic") || is("off"))
+                } else {
+                    is("fused") || is("on")
+                }
             }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Switch;
+
+    // Variables no test or user sets, so each switch reads its default from the environment.
+    #[test]
+    fn switches_start_at_their_default_and_follow_set() {
+        let on = Switch::new("FPMEM_TEST_UNSET_SWITCH_ON");
+        let off = Switch::new_off("FPMEM_TEST_UNSET_SWITCH_OFF");
+        assert!(on.get(), "Switch::new is on when its variable is unset");
+        assert!(
+            !off.get(),
+            "Switch::new_off is off when its variable is unset"
+        );
+        on.set(false);
+        off.set(true);
+        assert!(!on.get());
+        assert!(off.get());
     }
 }

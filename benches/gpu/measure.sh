@@ -52,7 +52,8 @@ has() { case " $PARTS " in *" $1 "*) return 0;; esac; return 1; }
 
 if has selftest; then
 step "selftest (memory conformance on CUDA, tol 1e-4)"
-timeout "${SELFTEST_TIMEOUT:-200}" $PIN "$BIN/fpmem" selftest --backend cuda > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
+# SELFTEST_ARGS: e.g. "--only s4d,transformer" (default: every check, full-f32 matmuls)
+timeout "${SELFTEST_TIMEOUT:-200}" $PIN "$BIN/fpmem" selftest --backend cuda ${SELFTEST_ARGS:-} > "$OUT/selftest.txt" 2>&1; echo "rc=$?" >> "$OUT/selftest.txt"
 fi
 
 if has torch; then

@@ -6,6 +6,7 @@ use super::CliResult;
 use super::backend::BackendKind;
 use crate::data::TensorBatch;
 use crate::fp::Agent;
+use crate::fp::ln_tanh;
 use crate::memory::gru_fused;
 use crate::optim;
 use crate::train::sweep::Method;
@@ -314,17 +315,19 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         other => return Err(format!("unknown preset `{other}`; presets: paper, small").into()),
     };
     for &l in &args.window {
-        let (t, fused, fused_optim) = crate::with_backend!(args.backend, |Bk, device| {
-            time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
-                .map(|t| {
-                    (
-                        t,
-                        gru_fused::available::<Bk>() && gru_fused::enabled(),
-                        optim::available::<Bk>() && optim::enabled(),
-                    )
-                })
-                .map_err(Box::<dyn std::error::Error>::from)
-        })?;
+        let (t, fused, fused_optim, fused_ln) =
+            crate::with_backend!(args.backend, |Bk, device| {
+                time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
+                    .map(|t| {
+                        (
+                            t,
+                            gru_fused::available::<Bk>() && gru_fused::enabled(),
+                            optim::available::<Bk>() && optim::enabled(),
+                            ln_tanh::available::<Bk>() && ln_tanh::enabled(),
+                        )
+                    })
+                    .map_err(Box::<dyn std::error::Error>::from)
+            })?;
         let phases = t
             .phases
             .iter()
@@ -333,13 +336,14 @@ pub fn run(cmd: BenchCommand) -> CliResult {
             .join(", ");
         let kind = |on: bool| if on { "fused" } else { "generic" };
         println!(
-            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"optim\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
+            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"optim\": \"{}\", \"ln_tanh\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
             args.agent,
             args.preset,
             args.gru_layers,
             args.backend,
             kind(fused),
             kind(fused_optim),
+            kind(fused_ln),
             median(&t.times),
             median(&t.enqueue),
             t.first,

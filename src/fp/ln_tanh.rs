@@ -3,8 +3,16 @@
 //! `src/cube.rs`): one launch forward and three backward (one row kernel of
 //! `ln_tanh_kernel.rs`, the two column sums for `dγ`, `dβ`) instead of Burn's ten forward
 //! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
-//! that backward. Elsewhere (and with `FPMEM_FUSED_LN=generic`) it is `tanh(norm.forward(x))`,
-//! the reference `tests/ln_tanh.rs` compares the kernels against.
+//! that backward. Elsewhere it is `tanh(norm.forward(x))`, the reference the kernels are
+//! compared against (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA).
+//!
+//! **Off by default** (`FPMEM_FUSED_LN=fused` turns it on). Measured on an H100 (BENCHMARKS.md,
+//! 2026-12-14): the kernels are correct (≤ 3.3e-7) but make the paper-scale learning step
+//! slower, FB-GRU L = 32 54.2 ms with them against 42.1 ms without, FB-stack 18.9 against
+//! 13.8 ms. They run one thread per row and walk the row serially, so neighbouring threads read
+//! addresses a whole row apart (uncoalesced) and a 512-row batch fills a few hundred threads;
+//! saving launches does not pay for that. A row-per-cube kernel with plane reductions is the
+//! rewrite that could win.
 //!
 //! LayerNorm's ε is Burn's default, 1e-5 (what every `Pre` is built with; `LayerNorm` keeps
 //! its ε private).
@@ -19,10 +27,10 @@ use crate::cube::Switch;
 /// The ε of every [`super::nets::Pre`]'s LayerNorm (Burn's `LayerNormConfig` default).
 pub const EPSILON: f64 = 1e-5;
 
-static SWITCH: Switch = Switch::new("FPMEM_FUSED_LN");
+static SWITCH: Switch = Switch::new_off("FPMEM_FUSED_LN");
 
-/// Turns the fused kernels on or off for the whole process (default on, unless the environment
-/// has `FPMEM_FUSED_LN=generic` or `off`).
+/// Turns the fused kernels on or off for the whole process (default **off**, unless the
+/// environment has `FPMEM_FUSED_LN=fused` or `on`; see the module docs for why).
 pub fn set_enabled(enabled: bool) {
     SWITCH.set(enabled);
 }
