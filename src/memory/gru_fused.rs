@@ -11,7 +11,8 @@
 //! (`tests/gru_kernel.rs` on WGPU/llvmpipe, `fpmem selftest --backend cuda` on a GPU).
 //!
 //! The backward pass is written out by hand (see `gru_step_backward` in
-//! `src/memory/gru_kernel.rs`): per step one gate kernel and one matmul `dgh_t W_hhᵀ`; the
+//! `src/memory/gru_kernel.rs`): per step one gate kernel and one batched matmul
+//! `dgh_t[g] W_gᵀ` over the three gates (summed by the next gate kernel); the
 //! weight gradient `dW_hh = Σ_t h_{t−1}ᵀ dgh_t` is one matmul over all `L · N` rows after the loop and
 //! `db_hh = Σ_t Σ_n dgh_t`.
 //!
@@ -189,16 +190,22 @@ mod imp {
             let out_view: Tensor<Self, 3> = wrap(out.clone());
             let [l, n, h] = out_view.dims();
             let device = out_view.device();
-            let w_t: Tensor<Self, 2> = wrap::<Self, 2>(w_hh).transpose();
+            // `W_hhᵀ` split by gate, `[3, H, H]`: `w_g[g][j][i] = W_hh[i][g·H + j]`, made
+            // contiguous once per backward pass. Each step's `Σ_g dgh_t[g] W_gᵀ` is then one
+            // batched matmul with three 512 × 512 outputs instead of one, so it fills the GPU
+            // as the forward pass's `[N, H] × [H, 3H]` does (the gate kernel sums the three).
+            let w_g: Tensor<Self, 3> = wrap(burn_cubecl::kernel::into_contiguous(prim(
+                wrap::<Self, 2>(w_hh).reshape([h, 3, h]).permute([1, 2, 0]),
+            )));
             let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
             let client = out.client.clone();
             let (count, dim) = elementwise_dims(&client, n * h);
             let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());
-            let mut m: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
+            let mut m: CubeTensor<R> = prim(Tensor::<Self, 3>::zeros([3, n, h], &device));
             for t in (0..l).rev() {
-                let dgh_next: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, 3 * h], &device));
+                let dgh_next: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([3, n, h], &device));
                 gru_step_backward::launch::<F, R>(
                     &client,
                     count.clone(),
@@ -216,10 +223,10 @@ mod imp {
                     n,
                     h,
                 );
-                m = prim(wrap::<Self, 2>(dgh_next).matmul(w_t.clone()));
+                m = prim(wrap::<Self, 3>(dgh_next).matmul(w_g.clone()));
             }
-            // After the loop `m = dgh_0 W_hhᵀ` and `carry = dh_0 ⊙ z_0`.
-            let dh0 = wrap::<Self, 2>(m) + wrap::<Self, 2>(carry);
+            // After the loop `Σ_g m[g] = dgh_0 W_hhᵀ` and `carry = dh_0 ⊙ z_0`.
+            let dh0 = wrap::<Self, 3>(m).sum_dim(0).reshape([n, h]) + wrap::<Self, 2>(carry);
             let h0_t: Tensor<Self, 2> = wrap(h0);
             let out_t: Tensor<Self, 3> = wrap(out);
             let h_prev = if l > 1 {

@@ -79,11 +79,12 @@ pub fn gru_step_forward<F: Float>(
     saved[s_row + (3 * hidden + j) * s_c] = hn;
 }
 
-/// One backward step `t`. `dh_t = dout[t] + m + carry`, where `m = dgh_{t+1} W_hhᵀ` (zeros at
-/// `t = L − 1`) and `carry = dh_{t+1} ⊙ z_{t+1}` (zeros at the start); writes the gate
-/// gradients `dgi[t] = (da_r, da_z, da_n)` and `dgh[t] = (da_r, da_z, da_n ⊙ r)` (both
-/// `[L, N, 3H]`), `dgh[t]` again into the fresh `dgh_next: [N, 3H]` (the next matmul's input,
-/// as in [`gru_step_forward`]), and replaces `carry` by `dh_t ⊙ z_t`.
+/// One backward step `t`. `dh_t = dout[t] + Σ_g m[g] + carry`, where `m: [3, N, H]` holds the
+/// per-gate products `dgh_{t+1}[g] W_gᵀ` (zeros at `t = L − 1`) and `carry = dh_{t+1} ⊙ z_{t+1}`
+/// (zeros at the start); writes the gate gradients `dgi[t] = (da_r, da_z, da_n)` and
+/// `dgh[t] = (da_r, da_z, da_n ⊙ r)` (both `[L, N, 3H]`), `dgh[t]` again, gate-major, into the
+/// fresh `dgh_next: [3, N, H]` (the next batched matmul's input), and replaces `carry` by
+/// `dh_t ⊙ z_t`.
 #[cube(launch)]
 pub fn gru_step_backward<F: Float>(
     dout: &Tensor<F>,
@@ -106,8 +107,11 @@ pub fn gru_step_backward<F: Float>(
     let n = pos / hidden;
     let j = pos % hidden;
     let c_idx = n * carry.stride(0) + j * carry.stride(1);
+    let m_idx = n * m.stride(1) + j * m.stride(2);
     let dh = dout[t * dout.stride(0) + n * dout.stride(1) + j * dout.stride(2)]
-        + m[n * m.stride(0) + j * m.stride(1)]
+        + m[m_idx]
+        + m[m.stride(0) + m_idx]
+        + m[2 * m.stride(0) + m_idx]
         + carry[c_idx];
     let s_row = t * saved.stride(0) + n * saved.stride(1);
     let s_c = saved.stride(2);
@@ -133,10 +137,10 @@ pub fn gru_step_backward<F: Float>(
     dgh[gh_row + j * gh_c] = da_r;
     dgh[gh_row + (hidden + j) * gh_c] = da_z;
     dgh[gh_row + (2 * hidden + j) * gh_c] = da_n * r;
-    let nx_row = n * dgh_next.stride(0);
-    let nx_c = dgh_next.stride(1);
-    dgh_next[nx_row + j * nx_c] = da_r;
-    dgh_next[nx_row + (hidden + j) * nx_c] = da_z;
-    dgh_next[nx_row + (2 * hidden + j) * nx_c] = da_n * r;
+    let nx = n * dgh_next.stride(1) + j * dgh_next.stride(2);
+    let nx_g = dgh_next.stride(0);
+    dgh_next[nx] = da_r;
+    dgh_next[nx_g + nx] = da_z;
+    dgh_next[2 * nx_g + nx] = da_n * r;
     carry[c_idx] = dh * z;
 }
