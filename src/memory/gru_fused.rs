@@ -192,7 +192,7 @@ mod imp {
             let device = out_view.device();
             // `W_hhᵀ` split by gate, `[3, H, H]`: `w_g[g][j][i] = W_hh[i][g·H + j]`, made
             // contiguous once per backward pass. Each step's `Σ_g dgh_t[g] W_gᵀ` is then one
-            // batched matmul with three 512 × 512 outputs instead of one, so it fills the GPU
+            // batched matmul with three N × H outputs instead of one, so it fills the GPU
             // as the forward pass's `[N, H] × [H, 3H]` does (the gate kernel sums the three).
             let w_g: Tensor<Self, 3> = wrap(burn_cubecl::kernel::into_contiguous(prim(
                 wrap::<Self, 2>(w_hh).reshape([h, 3, h]).permute([1, 2, 0]),
