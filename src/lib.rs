@@ -33,6 +33,7 @@ pub mod memory;
 pub mod optim;
 pub mod profile;
 pub mod report;
+pub mod rows;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -14,7 +14,10 @@
 //! forward and backward (`dA = dC·Bᵀ`, `dB = Aᵀ·dC`, both f32 as well). The memory models use it
 //! for the products whose two modes compute differently: S4D's kernel convolution, initial-state
 //! response and final state (`src/memory/s4d.rs`), and the Transformer's attention scores and
-//! weighted values (`src/memory/transformer.rs`). `Linear` layers stay on Burn's matmul (they
+//! weighted values (`src/memory/transformer.rs`), and the GRU's hidden-side products (the generic
+//! cell's `h W_hh`, the fused path's per-step products and its `dW_hh`; `src/memory/gru.rs`,
+//! `gru_fused.rs`), so that with TF32 off the fused kernels are compared against an f32 reference
+//! (the persistent kernels compute in f32 throughout). `Linear` layers stay on Burn's matmul (they
 //! compute the same rows in both modes). On every other backend — ndarray, the fusion backends,
 //! or operands whose batch dimensions differ (broadcast) — [`matmul`] is `Tensor::matmul`.
 //!
@@ -53,6 +56,89 @@ pub fn tf32() -> bool {
     TF32.get()
 }
 
+/// The cubek kernel that [`matmul`] launches on a raw CubeCL backend while [`tf32`] is on
+/// (with TF32 off it is always [`Kernel::Unit`]). [`Kernel::Burn`] — the default — leaves the
+/// product to `Tensor::matmul` (without autotuning: cubek's `Strategy::Auto`, the simple cyclic
+/// tensor-core kernel). The others exist to measure cubek's alternatives on a GPU
+/// (`fpmem bench ops`); a kernel cubek refuses for a shape falls back to `Tensor::matmul`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// `Tensor::matmul`.
+    Burn,
+    /// cubek `SimpleCyclicCmma` (what `Tensor::matmul` runs without autotuning).
+    SimpleCyclic,
+    /// cubek `DoubleCyclicCmma`: double-buffered shared-memory stages.
+    DoubleCyclic,
+    /// cubek `DoubleTilewiseCmma`.
+    DoubleTilewise,
+    /// cubek `OrderedDoubleCmma`.
+    OrderedDouble,
+    /// cubek `SpecializedCyclicCmma`: producer and consumer planes.
+    SpecializedCyclic,
+    /// cubek `DoubleTmaCmma`: Hopper's tensor memory accelerator loads.
+    DoubleTma,
+    /// cubek `SimpleUnit`: f32 FMAs, no tensor cores (what TF32 off runs).
+    Unit,
+}
+
+impl Kernel {
+    /// Every kernel, in the order `fpmem bench ops` times them.
+    pub const ALL: [Kernel; 8] = [
+        Kernel::Burn,
+        Kernel::SimpleCyclic,
+        Kernel::DoubleCyclic,
+        Kernel::DoubleTilewise,
+        Kernel::OrderedDouble,
+        Kernel::SpecializedCyclic,
+        Kernel::DoubleTma,
+        Kernel::Unit,
+    ];
+
+    /// The name `FPMEM_MATMUL` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Burn => "burn",
+            Kernel::SimpleCyclic => "simple-cyclic",
+            Kernel::DoubleCyclic => "double-cyclic",
+            Kernel::DoubleTilewise => "double-tilewise",
+            Kernel::OrderedDouble => "ordered-double",
+            Kernel::SpecializedCyclic => "specialized-cyclic",
+            Kernel::DoubleTma => "double-tma",
+            Kernel::Unit => "unit",
+        }
+    }
+
+    /// The kernel of that name.
+    pub fn from_name(name: &str) -> Option<Kernel> {
+        Kernel::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(name))
+    }
+}
+
+static KERNEL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(u8::MAX);
+
+/// Selects the kernel of [`matmul`] for the whole process (default: `FPMEM_MATMUL` from the
+/// environment, else [`Kernel::Burn`]).
+pub fn set_kernel(kernel: Kernel) {
+    let i = Kernel::ALL.iter().position(|k| *k == kernel).unwrap_or(0);
+    KERNEL.store(i as u8, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The kernel [`matmul`] uses while [`tf32`] is on.
+pub fn kernel() -> Kernel {
+    let i = KERNEL.load(std::sync::atomic::Ordering::Relaxed);
+    if i == u8::MAX {
+        let k = std::env::var("FPMEM_MATMUL")
+            .ok()
+            .and_then(|v| Kernel::from_name(&v))
+            .unwrap_or(Kernel::Burn);
+        set_kernel(k);
+        return k;
+    }
+    Kernel::ALL.get(i as usize).copied().unwrap_or(Kernel::Burn)
+}
+
 /// Whether backend `B` has the full-f32 path (independent of [`tf32`]).
 pub fn available<B: Backend>() -> bool {
     crate::cube::is_raw_cube::<B>()
@@ -63,7 +149,8 @@ pub fn available<B: Backend>() -> bool {
 /// [`tf32`] is off, else `Tensor::matmul`.
 pub fn matmul<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>) -> Tensor<B, D> {
     let (da, db) = (a.dims(), b.dims());
-    if !tf32() && available::<B>() && da[..D - 2] == db[..D - 2] && da[D - 1] == db[D - 2] {
+    let own = !tf32() || kernel() != Kernel::Burn;
+    if own && available::<B>() && da[..D - 2] == db[..D - 2] && da[D - 1] == db[D - 2] {
         #[cfg(any(feature = "cuda", feature = "wgpu"))]
         let (a, b) = match imp::dispatch((a, b)) {
             Ok(c) => return c,
@@ -148,8 +235,30 @@ mod imp {
                 out: dtype.into(),
             });
             let client = out.client.clone();
+            let strategy = match (super::tf32(), super::kernel()) {
+                (false, _) | (true, super::Kernel::Unit) => {
+                    Strategy::SimpleUnit(Default::default())
+                }
+                (true, super::Kernel::Burn) => Strategy::Auto,
+                (true, super::Kernel::SimpleCyclic) => {
+                    Strategy::SimpleCyclicCmma(Default::default())
+                }
+                (true, super::Kernel::DoubleCyclic) => {
+                    Strategy::DoubleCyclicCmma(Default::default())
+                }
+                (true, super::Kernel::DoubleTilewise) => {
+                    Strategy::DoubleTilewiseCmma(Default::default())
+                }
+                (true, super::Kernel::OrderedDouble) => {
+                    Strategy::OrderedDoubleCmma(Default::default())
+                }
+                (true, super::Kernel::SpecializedCyclic) => {
+                    Strategy::SpecializedCyclicCmma(Default::default())
+                }
+                (true, super::Kernel::DoubleTma) => Strategy::DoubleTmaCmma(Default::default()),
+            };
             let launched = cubek::matmul::launch::launch_ref(
-                &Strategy::SimpleUnit(Default::default()),
+                &strategy,
                 &client,
                 InputBinding::new(a.clone().binding(), dtype.into()),
                 InputBinding::new(b.clone().binding(), dtype.into()),

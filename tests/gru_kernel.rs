@@ -18,17 +18,31 @@ fn fused_gru_equals_generic_on_wgpu() {
     let device = Default::default();
     assert!(gru_fused::available::<Ad>());
     assert!(gru_fused::available::<WgpuBackend>());
-    Ad::seed(&device, 3);
-    let reports = conformance::check_fused_gru::<Ad>(&device, 1e-5).unwrap();
-    for r in &reports {
-        println!("{r}");
+    // Both fused paths: the persistent kernels (on llvmpipe a single-cube grid, which the
+    // two narrow cases fit; the wide one takes the per-step kernels) and the per-step kernels.
+    for persistent in [true, false] {
+        gru_fused::set_persistent(persistent);
+        let launches = gru_fused::persistent_launches();
+        Ad::seed(&device, 3);
+        let reports = conformance::check_fused_gru::<Ad>(&device, 1e-5).unwrap();
+        for r in &reports {
+            println!("persistent {persistent}: {r}");
+        }
+        assert_eq!(
+            reports.len(),
+            9,
+            "three GRU cases × outputs, state, gradients"
+        );
+        assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+        let ran = gru_fused::persistent_launches() - launches;
+        if persistent {
+            // 1-layer and 2-layer narrow cases: 3 layers, each a forward and a backward pass.
+            assert_eq!(ran, 6, "persistent kernels launched");
+        } else {
+            assert_eq!(ran, 0, "persistent kernels launched while off");
+        }
     }
-    assert_eq!(
-        reports.len(),
-        6,
-        "two GRU cases × outputs, state, gradients"
-    );
-    assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+    gru_fused::set_persistent(true);
     // The fused path is the one the memory model takes (switch on), and the rest of the
     // conformance checks hold through it: step (generic cell) ≡ sequence (fused loop).
     gru_fused::set_enabled(true);

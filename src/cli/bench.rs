@@ -280,6 +280,40 @@ fn time_ops<B: burn::tensor::backend::Backend>(
             2.0 * (m * k * n) as f64,
         );
     }
+    // cubek's kernels at the learning step's large shapes (`fpmem::matmul::Kernel`; on backends
+    // without them every line is `Tensor::matmul`). `ᵀ`: the left operand is a transposed view,
+    // as in a weight gradient.
+    let was = crate::matmul::kernel();
+    for (m, k, n, transposed) in [
+        (16384usize, 512usize, 1536usize, false),
+        (16384, 1536, 512, false),
+        (512, 16384, 1536, true),
+        (16384, 512, 512, false),
+        (512, 512, 1536, false),
+    ] {
+        let a = if transposed {
+            u([k, m]).transpose()
+        } else {
+            u([m, k])
+        };
+        let b = u([k, n]);
+        for kernel in crate::matmul::Kernel::ALL {
+            crate::matmul::set_kernel(kernel);
+            let us = per_call::<B>(device, reps.min(50), || {
+                let _ = crate::matmul::matmul(a.clone(), b.clone());
+            })?;
+            line(
+                &format!("matmul/{}", kernel.name()),
+                format!(
+                    "[{m}, {k}]{} x [{k}, {n}]",
+                    if transposed { "ᵀ" } else { "" }
+                ),
+                us,
+                2.0 * (m * k * n) as f64,
+            );
+        }
+    }
+    crate::matmul::set_kernel(was);
     Ok(())
 }
 
@@ -315,6 +349,7 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         other => return Err(format!("unknown preset `{other}`; presets: paper, small").into()),
     };
     for &l in &args.window {
+        let launches = gru_fused::persistent_launches();
         let (t, fused, fused_optim, fused_ln) =
             crate::with_backend!(args.backend, |Bk, device| {
                 time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
@@ -335,13 +370,18 @@ pub fn run(cmd: BenchCommand) -> CliResult {
             .collect::<Vec<_>>()
             .join(", ");
         let kind = |on: bool| if on { "fused" } else { "generic" };
+        let gru_kind = if gru_fused::persistent_launches() > launches {
+            "persistent"
+        } else {
+            kind(fused)
+        };
         println!(
             "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"optim\": \"{}\", \"ln_tanh\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
             args.agent,
             args.preset,
             args.gru_layers,
             args.backend,
-            kind(fused),
+            gru_kind,
             kind(fused_optim),
             kind(fused_ln),
             median(&t.times),

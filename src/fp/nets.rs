@@ -3,6 +3,7 @@
 //! Initialisation: Burn's `Linear` default (Kaiming-uniform with gain 1/√3, i.e. weights and
 //! biases `U(±1/√fan_in)`) is PyTorch's default, which the authors used (§1); no orthogonal init.
 
+use crate::rows::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -49,7 +50,7 @@ impl PreConfig {
 impl<B: Backend> Pre<B> {
     /// `[..., in] → [..., w]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        relu(self.l2.forward(ln_tanh(&self.norm, self.l1.forward(x))))
+        relu(linear(&self.l2, ln_tanh(&self.norm, linear(&self.l1, x))))
     }
 }
 
@@ -91,7 +92,7 @@ impl HeadConfig {
 impl<B: Backend> Head<B> {
     /// `[N, in] → [N, out]`.
     pub fn forward(&self, x: Tensor<B, 2>) -> Tensor<B, 2> {
-        let y = self.l2.forward(relu(self.l1.forward(x)));
+        let y = linear(&self.l2, relu(linear(&self.l1, x)));
         if self.tanh { tanh(y) } else { y }
     }
 }

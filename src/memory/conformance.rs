@@ -731,8 +731,10 @@ fn gru_pass<B: AutodiffBackend>(
 /// The fused GRU kernels against the generic GRU on backend `B` (no reports on a backend
 /// without them): outputs, final state and the gradients of the input, the initial state and
 /// every parameter (each relative to max(1, its largest value)), for a 1-layer and a 2-layer
-/// GRU from a random initial state. Switches the
-/// process-wide [`gru_fused::set_enabled`] and restores it.
+/// GRU and a wider 1-layer one, from a random initial state. The fused path is whichever of
+/// its two the process-wide switches select (the persistent kernels where they fit, see
+/// [`gru_fused::set_persistent`], else the per-step kernels). Switches the process-wide
+/// [`gru_fused::set_enabled`] and restores it.
 ///
 /// # Errors
 /// Propagates an error of the model.
@@ -747,6 +749,9 @@ pub fn check_fused_gru<B: AutodiffBackend>(
     let cases = [
         ("gru-fused/1x6", 1, 4, 6, 3, 5),
         ("gru-fused/2x40", 2, 8, 40, 17, 12),
+        // On CUDA the persistent kernels' grid spans 8 × 3 cubes here, the last batch block
+        // holding 2 rows.
+        ("gru-fused/1x256", 1, 8, 256, 130, 3),
     ];
     let mut out = Vec::new();
     for (name, layers, d, h, n, l) in cases {

@@ -115,14 +115,17 @@ impl<B: Backend> GruLayer<B> {
 
     /// Input-side pre-activations `x @ W_ih + b_ih` for rows `[M, d_in] → [M, 3H]`.
     fn input_projection(&self, x: Tensor<B, 2>) -> Tensor<B, 2> {
-        x.matmul(self.w_ih.val()) + self.b_ih.val().unsqueeze_dim(0)
+        crate::rows::add_to_rows(crate::matmul::matmul(x, self.w_ih.val()), self.b_ih.val())
     }
 
     /// One recurrence step from precomputed input pre-activations `gi: [N, 3H]` and
     /// `h: [N, H]`; returns `h': [N, H]`.
     fn cell(&self, gi: Tensor<B, 2>, h: Tensor<B, 2>) -> Tensor<B, 2> {
         let hd = self.d_hidden;
-        let gh = h.clone().matmul(self.w_hh.val()) + self.b_hh.val().unsqueeze_dim(0);
+        let gh = crate::rows::add_to_rows(
+            crate::matmul::matmul(h.clone(), self.w_hh.val()),
+            self.b_hh.val(),
+        );
         let rz = sigmoid(gi.clone().narrow(1, 0, 2 * hd) + gh.clone().narrow(1, 0, 2 * hd));
         let r = rz.clone().narrow(1, 0, hd);
         let z = rz.narrow(1, hd, hd);

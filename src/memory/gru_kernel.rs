@@ -17,13 +17,19 @@ use cubecl::prelude::*;
 
 /// `σ(x) = 1 / (1 + e^{−x})`.
 #[cube]
-fn sigmoid<F: Float>(x: F) -> F {
+pub(super) fn sigmoid<F: Float>(x: F) -> F {
     F::new(1.0) / (F::new(1.0) + F::exp(-x))
 }
 
 /// `h_{t−1}[n, j]`: `h0` at `t = 0`, else `out[t − 1]`.
 #[cube]
-fn previous_hidden<F: Float>(h0: &Tensor<F>, out: &Tensor<F>, t: usize, n: usize, j: usize) -> F {
+pub(super) fn previous_hidden<F: Float>(
+    h0: &Tensor<F>,
+    out: &Tensor<F>,
+    t: usize,
+    n: usize,
+    j: usize,
+) -> F {
     if t == 0 {
         h0[n * h0.stride(0) + j * h0.stride(1)]
     } else {

@@ -37,6 +37,8 @@ pub mod gru;
 pub mod gru_fused;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_kernel;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod gru_persistent;
 pub mod identity;
 pub mod s4d;
 pub mod transformer;
