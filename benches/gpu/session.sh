@@ -13,10 +13,10 @@ F="$BIN/fpmem"
 left() { [ "$SECONDS" -lt "${BUDGET:-470}" ]; }
 b() { left || return 0; log "bench update ${*:2}"; timeout "$1" "$F" bench update --backend cuda --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
+b 50 --agent fb-gru --window 32 --phases
 log "selftest fused-gru + precise-matmul (f32 reference), per-step then persistent"
 timeout 90 "$F" selftest --backend cuda --only fused-gru,precise-matmul > "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
-FPMEM_GRU_PERSISTENT=on timeout 90 "$F" selftest --backend cuda --only fused-gru >> "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
-b 50 --agent fb-gru --window 32 --phases
+left && FPMEM_GRU_PERSISTENT=on timeout 90 "$F" selftest --backend cuda --only fused-gru >> "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
 log "bench ops (cubek kernels)"
 left && timeout 150 "$F" bench ops --backend cuda --reps 50 > "$OUT/ops.jsonl" 2> "$OUT/ops.err"; echo "rc $?" >> "$OUT/ops.err"
 # The kernel with the least total time over the large shapes (Burn's default included).
