@@ -21,12 +21,9 @@ FPMEM_GRU_PERSISTENT=off b 60 --agent fb-gru --window 32
 b 40 --agent fb-gru --window 64
 FPMEM_GRU_PERSISTENT=off b 40 --agent fb-gru --window 64
 b 40 --agent td3-gru --window 32
-NCU=${NCU:-ncu}
-command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
 for mode in on off; do
   log "ncu fb-gru L 32, persistent $mode"
-  FPMEM_GRU_PERSISTENT=$mode timeout 120 "$NCU" --clock-control none --metrics gpu__time_duration.sum --csv \
-    --print-units base "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 \
+  FPMEM_GRU_PERSISTENT=$mode ncu_times 120 "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 \
     > "$OUT/ncu-fb-gru-32-$mode.csv" 2> "$OUT/ncu-$mode.err"; echo "rc $?" >> "$OUT/ncu-$mode.err"
 done
 log done

@@ -6,14 +6,11 @@
 # Expects the stripped no-autotune CUDA binary `fpmem` in $BIN (see kernels.sh).
 source "$(dirname "$0")/setup.sh"
 F="$BIN/fpmem"
-NCU=${NCU:-ncu}
-command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 for spec in ${AGENTS:-fb-gru:32}; do
   agent=${spec%%:*}; len=${spec##*:}
   log "ncu $agent L $len"
-  timeout "${NCU_TIMEOUT:-240}" "$NCU" --clock-control none --metrics gpu__time_duration.sum --csv \
-    --print-units base "$F" bench update --backend cuda --agent "$agent" --window "$len" \
+  ncu_times "${NCU_TIMEOUT:-240}" "$F" bench update --backend cuda --agent "$agent" --window "$len" \
     --warmup 0 --steps 1 > "$OUT/ncu-$agent-$len.csv" 2> "$OUT/ncu-$agent-$len.err"
   echo "rc $?" >> "$OUT/ncu-$agent-$len.err"
 done

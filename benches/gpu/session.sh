@@ -52,10 +52,7 @@ log "criterion GRU (cuda variant) + torch GRU"
 left && FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=2 timeout 90 "$BIN/memory-bench" --bench --noplot cuda > "$OUT/criterion.txt" 2>&1
 left && timeout 60 python3 benches/torch_reference/memory.py --models gru > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
 log "ncu fb-gru L 32"
-NCU=${NCU:-ncu}
-command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
-left && timeout 80 "$NCU" --clock-control none --metrics gpu__time_duration.sum --csv --print-units base \
-  "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 > "$OUT/ncu-fb-gru-32.csv" 2> "$OUT/ncu.err"
+left && ncu_times 80 "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 > "$OUT/ncu-fb-gru-32.csv" 2> "$OUT/ncu.err"
 [ -f "$OUT/ncu-fb-gru-32.csv" ] && xz -f "$OUT/ncu-fb-gru-32.csv"
 log done
 (cd "$OUT" && tar czf results.tar.gz --exclude=results.tar.gz * && find . -type f ! -name results.tar.gz ! -name log.txt ! -name bench_update.jsonl ! -name ops.jsonl -delete)

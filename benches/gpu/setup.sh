@@ -1,6 +1,7 @@
 # Sourced by the device-call scripts of this folder: $BIN (default .cuda-bin, the stripped CUDA
-# binaries, unpacked from bins.tar.xz if needed), $OUT (created), the CUDA library path, and
-# `log` (a timestamped line on stdout and in $OUT/log.txt).
+# binaries, unpacked from bins.tar.xz if needed), $OUT (created), the CUDA library path,
+# `log` (a timestamped line on stdout and in $OUT/log.txt) and `ncu_times` (Nsight Compute's
+# per-kernel GPU times of one command, as CSV on stdout; `scripts/ncu_summary.py` groups them).
 set -u
 BIN=${BIN:-.cuda-bin}
 OUT=${OUT:-out}
@@ -9,3 +10,10 @@ mkdir -p "$OUT"
 export CUDA_PATH=${CUDA_PATH:-/usr/local/cuda}
 export LD_LIBRARY_PATH=$PWD/.mujoco/lib:$CUDA_PATH/lib64:${LD_LIBRARY_PATH:-}
 log() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
+NCU=${NCU:-ncu}
+command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
+# `ncu_times SECONDS COMMAND...`: COMMAND under ncu, killed after SECONDS.
+ncu_times() {
+  local secs=$1; shift
+  timeout "$secs" "$NCU" --clock-control none --metrics gpu__time_duration.sum --csv --print-units base "$@"
+}

@@ -359,7 +359,7 @@ mod imp {
                         plan.cube_count(),
                         plan.cube_dim(),
                         gi.into_tensor_arg(),
-                        w_hh.into_primitive().tensor().into_tensor_arg(),
+                        prim(w_hh).into_tensor_arg(),
                         b_hh.into_tensor_arg(),
                         h0.into_tensor_arg(),
                         out.clone().into_tensor_arg(),
@@ -409,9 +409,10 @@ mod imp {
             let [l, n, h] = out_view.dims();
             let device = out_view.device();
             let client = out.client.clone();
+            // The gate gradients of every step, `dgi` and `dgh`: `[L, N, 3H]`.
+            let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
+            let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             if let Some(plan) = persistent::plan::<R>(&client, n, h) {
-                let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
-                let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
                 let dh0: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, h], &device));
                 let counter = persistent::counter::<Self>(&device);
                 // SAFETY: as in the forward pass.
@@ -450,8 +451,6 @@ mod imp {
             let w_g: Tensor<Self, 3> = wrap(burn_cubecl::kernel::into_contiguous(prim(
                 wrap::<Self, 2>(w_hh).reshape([h, 3, h]).permute([1, 2, 0]),
             )));
-            let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
-            let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
             let (count, dim) = elementwise_dims(&client, n * h);
             let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());

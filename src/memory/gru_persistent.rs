@@ -8,7 +8,8 @@
 //!   hidden units `s·BJ .. (s+1)·BJ`;
 //! - a unit (thread) owns `RPT` consecutive rows of one hidden unit `j` — in the forward pass
 //!   the three gate pre-activations of those `RPT × 1` outputs, in the backward pass their
-//!   `dh_t`, so the gate math of the element-wise kernels (`gru_kernel.rs`) runs on registers
+//!   `dh_t`, so the gate math of the element-wise kernels (`gru_kernel.rs`'s `gate_forward` and
+//!   `gate_backward`, shared) runs on registers
 //!   right after the product, and the backward pass's `carry = dh_{t+1} ⊙ z_{t+1}` never leaves
 //!   the unit;
 //! - per step the cube stages the `BN` rows of `h_{t−1}` (forward) or `dgh_{t+1}` (backward) from
@@ -29,7 +30,7 @@
 //! so that the next step's reads see every cube's writes (the pattern of CUDA's cooperative
 //! `grid.sync()`). CubeCL 0.10 has no such operation in its IR (`sync_storage` is a cube-level
 //! barrier), so on CUDA the fence is written into the generated C++ through a comment whose text
-//! closes the comment, emits `__threadfence();` and opens a new one (`FENCE`, below); CubeCL's C++
+//! closes the comment, emits `__threadfence();` and opens a new one (`grid_barrier`, below); CubeCL's C++
 //! printer writes a comment with a line break as `/* … */`. On other runtimes (`fence = false`)
 //! the launcher only ever starts one cube, so no cube reads another's writes.
 //!
@@ -43,7 +44,7 @@
 
 use cubecl::prelude::*;
 
-use super::gru_kernel::{previous_hidden, sigmoid};
+use super::gru_kernel::{gate_backward, gate_forward, previous_hidden};
 
 /// Arrives at the grid-wide barrier of step `target / CUBE_COUNT` and waits until `target`
 /// cubes have arrived (see the module doc for `fence`).
@@ -224,19 +225,26 @@ pub fn gru_persistent_forward<F: Float, I: Int>(
                 if n < batch {
                     let gi_row = t * gi.stride(0) + n * gi.stride(1);
                     let gi_c = gi.stride(2);
-                    let r = sigmoid::<F>(gi[gi_row + j * gi_c] + acc[3 * i] + br);
-                    let z = sigmoid::<F>(gi[gi_row + (hidden + j) * gi_c] + acc[3 * i + 1] + bz);
-                    let hn = acc[3 * i + 2] + bnn;
-                    let nn = F::tanh(gi[gi_row + (2 * hidden + j) * gi_c] + r * hn);
                     let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-                    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] =
-                        nn + z * (h_prev - nn);
+                    let g = gate_forward::<F>(
+                        gi[gi_row + j * gi_c],
+                        gi[gi_row + (hidden + j) * gi_c],
+                        gi[gi_row + (2 * hidden + j) * gi_c],
+                        acc[3 * i],
+                        acc[3 * i + 1],
+                        acc[3 * i + 2],
+                        br,
+                        bz,
+                        bnn,
+                        h_prev,
+                    );
+                    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = g.h;
                     let s_row = t * saved.stride(0) + n * saved.stride(1);
                     let s_c = saved.stride(2);
-                    saved[s_row + j * s_c] = r;
-                    saved[s_row + (hidden + j) * s_c] = z;
-                    saved[s_row + (2 * hidden + j) * s_c] = nn;
-                    saved[s_row + (3 * hidden + j) * s_c] = hn;
+                    saved[s_row + j * s_c] = g.r;
+                    saved[s_row + (hidden + j) * s_c] = g.z;
+                    saved[s_row + (2 * hidden + j) * s_c] = g.n;
+                    saved[s_row + (3 * hidden + j) * s_c] = g.hn;
                 }
             }
         }
@@ -304,7 +312,6 @@ pub fn gru_persistent_backward<F: Float, I: Int>(
     for i in 0..rpt {
         carry[i] = F::new(0.0);
     }
-    let one = F::new(1.0);
 
     // Phase q reads dgh[steps − q] (q ≥ 1) and, for q < steps, handles t = steps − 1 − q.
     for q in 0..steps + 1 {
@@ -361,11 +368,8 @@ pub fn gru_persistent_backward<F: Float, I: Int>(
                         let nn = saved[s_row + (2 * hidden + j) * s_c];
                         let hn = saved[s_row + (3 * hidden + j) * s_c];
                         let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-                        let dn = dh * (one - z);
-                        let dz = dh * (h_prev - nn);
-                        let da_n = dn * (one - nn * nn);
-                        let da_z = dz * z * (one - z);
-                        let da_r = da_n * hn * r * (one - r);
+                        let d = gate_backward::<F>(dh, r, z, nn, hn, h_prev);
+                        let (da_r, da_z, da_n) = (d.da_r, d.da_z, d.da_n);
                         let gi_row = t * dgi.stride(0) + n * dgi.stride(1);
                         let gi_c = dgi.stride(2);
                         dgi[gi_row + j * gi_c] = da_r;
