@@ -16,6 +16,12 @@
 //! The result is the same sum up to the order of the additions (f32 rounding). On ndarray the
 //! reshapes are free and the work is unchanged. [`linear`] applies a Burn `Linear` this way.
 //!
+//! The same backend also reduces a row's own elements (`mean_dim` over the last axis) with one
+//! unit per row: a `[512, 512]` batch is 512 units each walking 512 elements (≈ 25 µs on an H200,
+//! where the data takes under 1 µs to read). [`layer_norm`] computes Burn's `LayerNorm` with its
+//! row statistics in two stages as well, over a `[S₁, R / S₁, S₂, W / S₂]` view, so that their
+//! gradients and those of `γ` and `β` are two-stage too.
+//!
 //! ```
 //! use burn::backend::NdArray;
 //! use burn::tensor::Tensor;
@@ -86,9 +92,40 @@ pub fn linear<B: Backend, const D: usize>(
     y.reshape(out)
 }
 
+/// `LayerNorm(x)` over the last axis of `x: [..., W]` with `norm`'s `γ`, `β` and the given `ε`:
+/// `(x − μ) / √(σ² + ε) · γ + β`, `μ` and the biased `σ²` over the last axis — the function of
+/// Burn's `LayerNorm::forward` (whose `ε` is private, hence the argument), computed over a
+/// `[S₁, R / S₁, S₂, W / S₂]` view of the `R` rows (`S₁ = row_blocks(R)`, `S₂ = row_blocks(W)`)
+/// so that every sum, forward and backward, runs in two stages (module doc). Same result up to
+/// the order of f32 additions.
+pub fn layer_norm<B: Backend, const D: usize>(
+    norm: &burn::nn::LayerNorm<B>,
+    epsilon: f64,
+    x: Tensor<B, D>,
+) -> Tensor<B, D> {
+    let dims = x.dims();
+    let w = dims[D - 1];
+    let r = dims[..D - 1].iter().product::<usize>();
+    let (s1, s2) = (row_blocks(r), row_blocks(w));
+    let x4 = x.reshape([s1, r / s1, s2, w / s2]);
+    let mean = x4.clone().sum_dim(3).sum_dim(2).div_scalar(w as f64);
+    let centered = x4 - mean;
+    let var = (centered.clone() * centered.clone())
+        .sum_dim(3)
+        .sum_dim(2)
+        .div_scalar(w as f64);
+    let normalized = centered / var.add_scalar(epsilon).sqrt();
+    let y = normalized * norm.gamma.val().reshape([1, 1, s2, w / s2]);
+    let y = match &norm.beta {
+        Some(b) => y + b.val().reshape([1, 1, s2, w / s2]),
+        None => y,
+    };
+    y.reshape(dims)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{add_to_rows, linear, row_blocks, sum_rows};
+    use super::{add_to_rows, layer_norm, linear, row_blocks, sum_rows};
     use burn::backend::{Autodiff, NdArray};
     use burn::tensor::{Distribution, Tensor};
 
@@ -140,6 +177,50 @@ mod tests {
             let expected = w.inner().sum_dim(0).reshape([5]);
             let dg = (g - expected).abs().max().into_scalar();
             assert!(dg < 1e-4, "bias gradient over {rows} rows differs by {dg}");
+        }
+    }
+
+    #[test]
+    fn layer_norm_equals_burns_with_gradients() {
+        let dev = Default::default();
+        type A = Autodiff<B>;
+        for dims in [[1usize, 3, 4], [2, 48, 64], [5, 7, 6]] {
+            let w = dims[2];
+            let mut norm = burn::nn::LayerNormConfig::new(w).init::<A>(&dev);
+            let shift = || Tensor::<A, 1>::random([w], Distribution::Normal(0.0, 0.5), &dev);
+            norm.gamma = norm.gamma.map(|g| g.add(shift()).detach().require_grad());
+            norm.beta = norm
+                .beta
+                .map(|b| b.map(|b| b.add(shift()).detach().require_grad()));
+            let x0 = Tensor::<B, 3>::random(dims, Distribution::Normal(0.5, 2.0), &dev);
+            let dy = Tensor::<A, 3>::random(dims, Distribution::Normal(0.0, 1.0), &dev);
+            let run = |ours: bool| {
+                let x = Tensor::<A, 3>::from_inner(x0.clone()).require_grad();
+                let y = if ours {
+                    layer_norm(&norm, 1e-5, x.clone())
+                } else {
+                    norm.forward(x.clone())
+                };
+                let g = (y.clone() * dy.clone()).sum().backward();
+                let gx = x
+                    .grad(&g)
+                    .unwrap()
+                    .reshape([dims.iter().product::<usize>()]);
+                let gg = norm.gamma.val().grad(&g).unwrap();
+                let gb = norm.beta.as_ref().unwrap().val().grad(&g).unwrap();
+                (y.inner(), gx, gg, gb)
+            };
+            let (y1, x1, g1, b1) = run(true);
+            let (y2, x2, g2, b2) = run(false);
+            let d = |a: Tensor<B, 1>, b: Tensor<B, 1>| (a - b).abs().max().into_scalar();
+            let n = dims.iter().product::<usize>();
+            assert!(
+                d(y1.reshape([n]), y2.reshape([n])) < 1e-5,
+                "{dims:?} values"
+            );
+            assert!(d(x1, x2) < 1e-4, "{dims:?} dx");
+            assert!(d(g1, g2) < 1e-4, "{dims:?} dγ");
+            assert!(d(b1, b2) < 1e-4, "{dims:?} dβ");
         }
     }
 }

@@ -5,7 +5,8 @@
 # method's learning step with the default kernel and with the fastest cubek kernel of `bench ops`,
 # our PyTorch reference in the same call, criterion's GRU next to cuDNN, and Nsight Compute
 # per-kernel times of one FB-GRU step. Essentials first. Expects `fpmem` and `memory-bench`
-# (stripped, no-autotune CUDA builds) in $BIN; writes to $OUT.
+# (stripped, no-autotune CUDA builds) in $BIN, optionally an older `fpmem` in $BASE; writes to
+# $OUT.
 source "$(dirname "$0")/setup.sh"
 F="$BIN/fpmem"
 # Steps start only while the call has time left ($BUDGET seconds, default 470), so that the
@@ -13,6 +14,15 @@ F="$BIN/fpmem"
 left() { [ "$SECONDS" -lt "${BUDGET:-470}" ]; }
 b() { left || return 0; log "bench update ${*:2}"; timeout "$1" "$F" bench update --backend cuda --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
+mark() { echo "{\"marker\": \"$*\"}" >> "$OUT/bench_update.jsonl"; }
+# With $BASE (a folder holding an older `fpmem`), FB-GRU L = 32 with it first, then with $BIN's,
+# side by side on the same warm machine; markers in bench_update.jsonl say which is which.
+if [ -n "${BASE:-}" ]; then
+  mark "base: $BASE/fpmem"
+  F="$BASE/fpmem" b 50 --agent fb-gru --window 32
+  mark "new: $F"
+  b 40 --agent fb-gru --window 32
+fi
 b 50 --agent fb-gru --window 32 --phases
 log "selftest fused-gru + precise-matmul (f32 reference), per-step then persistent"
 timeout 90 "$F" selftest --backend cuda --only fused-gru,precise-matmul > "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"

@@ -3,8 +3,9 @@
 //! `src/cube.rs`): one launch forward and three backward (one row kernel of
 //! `ln_tanh_kernel.rs`, the two column sums for `dγ`, `dβ`) instead of Burn's ten forward
 //! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
-//! that backward. Elsewhere it is `tanh(norm.forward(x))`, the reference the kernels are
-//! compared against (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA).
+//! that backward. Elsewhere it is `tanh(LayerNorm(x))` through [`crate::rows::layer_norm`]
+//! (Burn's `LayerNorm` with two-stage row sums), the reference the kernels are compared against
+//! (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA).
 //!
 //! **Off by default** (`FPMEM_FUSED_LN=fused` turns it on). Measured on an H100 (BENCHMARKS.md,
 //! 2026-12-14): the kernels are correct (≤ 3.3e-7) but make the paper-scale learning step
@@ -62,7 +63,7 @@ pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>)
         #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
         let _ = (x2, beta);
     }
-    tanh(norm.forward(x))
+    tanh(crate::rows::layer_norm(norm, EPSILON, x))
 }
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
