@@ -27,6 +27,14 @@ b 50 --agent fb-gru --window 32 --phases
 log "selftest fused-gru + precise-matmul (f32 reference), per-step then persistent"
 timeout 90 "$F" selftest --backend cuda --only fused-gru,precise-matmul > "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
 left && FPMEM_GRU_PERSISTENT=on timeout 90 "$F" selftest --backend cuda --only fused-gru >> "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
+# Nsight Compute per-kernel times of one FB-GRU L = 32 step (last, or right here with NCU_EARLY=1).
+profile() {
+  left || return 0
+  log "ncu fb-gru L 32"
+  ncu_times 80 "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 > "$OUT/ncu-fb-gru-32.csv" 2> "$OUT/ncu.err"
+  [ -f "$OUT/ncu-fb-gru-32.csv" ] && xz -f "$OUT/ncu-fb-gru-32.csv"
+}
+[ -n "${NCU_EARLY:-}" ] && profile
 log "bench ops (cubek kernels)"
 left && timeout 150 "$F" bench ops --backend cuda --reps 50 > "$OUT/ops.jsonl" 2> "$OUT/ops.err"; echo "rc $?" >> "$OUT/ops.err"
 # The kernel with the least total time over the large shapes (Burn's default included).
@@ -61,8 +69,6 @@ left && timeout 100 python3 benches/torch_reference/update.py --warmup 5 --iters
 log "criterion GRU (cuda variant) + torch GRU"
 left && FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=2 timeout 90 "$BIN/memory-bench" --bench --noplot cuda > "$OUT/criterion.txt" 2>&1
 left && timeout 60 python3 benches/torch_reference/memory.py --models gru > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
-log "ncu fb-gru L 32"
-left && ncu_times 80 "$F" bench update --backend cuda --agent fb-gru --window 32 --warmup 0 --steps 1 > "$OUT/ncu-fb-gru-32.csv" 2> "$OUT/ncu.err"
-[ -f "$OUT/ncu-fb-gru-32.csv" ] && xz -f "$OUT/ncu-fb-gru-32.csv"
+[ -n "${NCU_EARLY:-}" ] || profile
 log done
 (cd "$OUT" && tar czf results.tar.gz --exclude=results.tar.gz * && find . -type f ! -name results.tar.gz ! -name log.txt ! -name bench_update.jsonl ! -name ops.jsonl -delete)
