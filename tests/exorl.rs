@@ -140,6 +140,21 @@ fn miniature_dynamics_experiment_runs_reports_and_resumes() {
         out.join("walker-occluded/fb-stack/seed0/evals_grid.jsonl")
             .is_file()
     );
+    // The same root asked for another explorer or more episodes: refused, not silently reused.
+    for (flag, value, asked) in [
+        ("--explorer", "rnd", "`rnd` × 2"),
+        ("--episodes", "3", "`random` × 3"),
+    ] {
+        let mut other = args.to_vec();
+        let i = other.iter().position(|a| *a == flag).unwrap();
+        other[i + 1] = value;
+        let (ok, log3) = fpmem(&other);
+        assert!(!ok, "{log3}");
+        assert!(
+            log3.contains("holds `random` × 2 episodes") && log3.contains(asked),
+            "{log3}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -102,7 +102,8 @@ pub struct ExorlArgs {
     /// `--explorer rnd`: transitions per update (URLB: 1024).
     #[arg(long)]
     pub rnd_batch: Option<usize>,
-    /// Dataset root (collections go to `<datasets>/<domain>/k<K>/`; existing ones are reused).
+    /// Dataset root (collections go to `<datasets>/<domain>/k<K>/`; existing ones are reused when
+    /// they hold what `--explorer` and `--episodes` ask for, and refused otherwise).
     /// Default: `<out>/datasets`.
     #[arg(long)]
     pub datasets: Option<PathBuf>,
@@ -374,6 +375,7 @@ fn prepare_exorl_datasets(
     }
     for need in needs {
         if need.is_complete() {
+            need.check_reusable(common.explorer.name(), episodes)?;
             eprintln!(
                 "dataset {} K = {}: {} (reused)",
                 need.env,

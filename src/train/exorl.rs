@@ -59,6 +59,71 @@ impl DatasetNeed {
         self.dir.is_dir()
     }
 
+    /// The collections a complete folder holds: `(collector, episodes)` for every
+    /// `<env>/<collector>/buffer/` below `dir`, episodes counted as `.npz` files, sorted by
+    /// collector name. Empty when the folder does not exist.
+    ///
+    /// # Errors
+    /// I/O errors reading the folder.
+    pub fn collections(&self) -> Result<Vec<(String, usize)>> {
+        let env_dir = self.dir.join(&self.env);
+        if !env_dir.is_dir() {
+            return Ok(Vec::new());
+        }
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(&env_dir).map_err(|e| Error::io(&env_dir, e))? {
+            let entry = entry.map_err(|e| Error::io(&env_dir, e))?;
+            let buffer = entry.path().join("buffer");
+            if !buffer.is_dir() {
+                continue;
+            }
+            let mut episodes = 0;
+            for f in std::fs::read_dir(&buffer).map_err(|e| Error::io(&buffer, e))? {
+                let f = f.map_err(|e| Error::io(&buffer, e))?;
+                if f.path().extension().is_some_and(|x| x == "npz") {
+                    episodes += 1;
+                }
+            }
+            out.push((entry.file_name().to_string_lossy().into_owned(), episodes));
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    /// Checks that a complete collection is the one asked for — exactly one collector,
+    /// `collector`, with `episodes` episodes — so that a dataset root reused with another
+    /// `--explorer` or `--episodes` is not silently trained on. Nothing to check while the
+    /// collection is not complete.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming what the folder holds and what was asked for; I/O errors.
+    pub fn check_reusable(&self, collector: &str, episodes: usize) -> Result<()> {
+        if !self.is_complete() {
+            return Ok(());
+        }
+        let found = self.collections()?;
+        if found.len() == 1 && found[0].0 == collector && found[0].1 == episodes {
+            return Ok(());
+        }
+        let held = if found.is_empty() {
+            "no collection".to_string()
+        } else {
+            found
+                .iter()
+                .map(|(c, n)| format!("`{c}` × {n} episodes"))
+                .collect::<Vec<_>>()
+                .join(" and ")
+        };
+        Err(Error::InvalidConfig(format!(
+            "dataset {} ({} at K = {}) holds {held}, but `{collector}` × {episodes} episodes were \
+             asked for: pass the matching --explorer/--episodes, another --datasets root, or \
+             remove the folder to collect anew",
+            self.dir.display(),
+            self.env,
+            self.k
+        )))
+    }
+
     /// Runs `collect(self, env, partial_dir)` (the environment built at K) into a fresh
     /// `.partial` folder beside `dir` and renames it into place, unless the collection is
     /// already complete.
@@ -457,5 +522,42 @@ impl EnvironmentExperiment {
             }
         }
         Ok(runs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::DatasetNeed;
+
+    #[test]
+    fn a_collection_is_reused_only_as_asked_for() {
+        let root = std::env::temp_dir().join(format!("fpmem-reuse-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let need = DatasetNeed {
+            env: "walker".into(),
+            k: 0.5,
+            dir: root.join("k0.5"),
+            seed: 7,
+        };
+        // Not collected yet: nothing to check.
+        assert!(need.collections().unwrap().is_empty());
+        need.check_reusable("rnd", 3).unwrap();
+        let buffer = need.dir.join("walker/random/buffer");
+        std::fs::create_dir_all(&buffer).unwrap();
+        for i in 0..3 {
+            std::fs::write(buffer.join(format!("20261214T000000_{i}_1000.npz")), b"").unwrap();
+        }
+        std::fs::write(buffer.join("notes.txt"), b"").unwrap();
+        assert_eq!(need.collections().unwrap(), vec![("random".to_string(), 3)]);
+        need.check_reusable("random", 3).unwrap();
+        let other = need.check_reusable("rnd", 3).unwrap_err().to_string();
+        assert!(other.contains("`random` × 3 episodes"), "{other}");
+        assert!(other.contains("`rnd` × 3"), "{other}");
+        let fewer = need.check_reusable("random", 5).unwrap_err().to_string();
+        assert!(fewer.contains("`random` × 5"), "{fewer}");
+        // Two collectors in one folder would be trained on together: refused too.
+        std::fs::create_dir_all(need.dir.join("walker/rnd/buffer")).unwrap();
+        assert!(need.check_reusable("random", 3).is_err());
+        let _ = std::fs::remove_dir_all(&root);
     }
 }
