@@ -37,70 +37,108 @@ pub(super) fn previous_hidden<F: Float>(
     }
 }
 
-/// The gate activations of one unit `(n, j)` at one step, and its new hidden state.
-#[derive(CubeType, Clone, Copy)]
-pub(super) struct Gates<F: Float> {
-    /// Reset gate `r = σ(gi_r + gh_r + b_r)`.
-    pub r: F,
-    /// Update gate `z = σ(gi_z + gh_z + b_z)`.
-    pub z: F,
-    /// Candidate `n = tanh(gi_n + r ⊙ hn)`.
-    pub n: F,
-    /// `hn = gh_n + b_n`, the hidden-side candidate pre-activation (the backward pass needs it).
-    pub hn: F,
-    /// `h_t = n + z ⊙ (h_{t−1} − n)`.
-    pub h: F,
-}
-
-/// The gate math of one unit at one forward step, shared by the per-step kernel
-/// ([`gru_step_forward`]) and the persistent one (`gru_persistent.rs`), so both round alike:
-/// `gi_*` are the input-side pre-activations (bias `b_ih` included), `gh_*` the hidden-side
-/// products `h_{t−1} W_hh` (no bias), `b_*` the hidden-side bias `b_hh`; the sums run in the
-/// order `gi + gh + b`.
+/// One unit `(n, j)` of forward step `t`, shared by the per-step kernel ([`gru_step_forward`])
+/// and the persistent one (`gru_persistent.rs`) so that both compute and round alike: reads
+/// `gi[t]` and `h_{t−1}`; `gh_*` are the hidden-side products `h_{t−1} W_hh` (no bias), `b_*`
+/// the hidden-side bias `b_hh` (the sums run in the order `gi + gh + b`); writes `out[t]` and
+/// `saved[t]`, and returns `h_t`.
 #[cube]
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gate_forward<F: Float>(
-    gi_r: F,
-    gi_z: F,
-    gi_n: F,
+pub(super) fn unit_forward<F: Float>(
+    gi: &Tensor<F>,
+    h0: &Tensor<F>,
+    out: &mut Tensor<F>,
+    saved: &mut Tensor<F>,
     gh_r: F,
     gh_z: F,
     gh_n: F,
     b_r: F,
     b_z: F,
     b_n: F,
-    h_prev: F,
-) -> Gates<F> {
-    let r = sigmoid::<F>(gi_r + gh_r + b_r);
-    let z = sigmoid::<F>(gi_z + gh_z + b_z);
+    t: usize,
+    n: usize,
+    j: usize,
+    hidden: usize,
+) -> F {
+    let gi_row = t * gi.stride(0) + n * gi.stride(1);
+    let gi_c = gi.stride(2);
+    let r = sigmoid::<F>(gi[gi_row + j * gi_c] + gh_r + b_r);
+    let z = sigmoid::<F>(gi[gi_row + (hidden + j) * gi_c] + gh_z + b_z);
     let hn = gh_n + b_n;
-    let n = F::tanh(gi_n + r * hn);
-    let h = n + z * (h_prev - n);
-    Gates::<F> { r, z, n, hn, h }
+    let nn = F::tanh(gi[gi_row + (2 * hidden + j) * gi_c] + r * hn);
+    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
+    let h_t = nn + z * (h_prev - nn);
+    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = h_t;
+    let s_row = t * saved.stride(0) + n * saved.stride(1);
+    let s_c = saved.stride(2);
+    saved[s_row + j * s_c] = r;
+    saved[s_row + (hidden + j) * s_c] = z;
+    saved[s_row + (2 * hidden + j) * s_c] = nn;
+    saved[s_row + (3 * hidden + j) * s_c] = hn;
+    h_t
 }
 
-/// The gate pre-activation gradients of one unit at one backward step.
+/// What one unit of a backward step hands on: its hidden-side gate gradients
+/// `dgh = (da_r, da_z, da_n ⊙ r)` and its update gate `z` (for `carry = dh ⊙ z`).
 #[derive(CubeType, Clone, Copy)]
-pub(super) struct GateGrads<F: Float> {
+pub(super) struct UnitGrads<F: Float> {
     /// `∂ℓ/∂a_r`, `a_r = gi_r + gh_r + b_r`.
     pub da_r: F,
     /// `∂ℓ/∂a_z`.
     pub da_z: F,
-    /// `∂ℓ/∂a_n`, `a_n = gi_n + r ⊙ hn` (the hidden side's gradient is `da_n ⊙ r`).
-    pub da_n: F,
+    /// `∂ℓ/∂(gh_n + b_n) = da_n ⊙ r`.
+    pub dgh_n: F,
+    /// The step's update gate.
+    pub z: F,
 }
 
-/// The gate math of one unit at one backward step, shared like [`gate_forward`]: from
-/// `dh = ∂ℓ/∂h_t` and the saved `(r, z, n, hn)` of the step and `h_{t−1}`.
+/// One unit `(n, j)` of backward step `t`, shared like [`unit_forward`]: from `dh = ∂ℓ/∂h_t`,
+/// the step's `saved` `(r, z, n, hn)` and `h_{t−1}`, writes `dgi[t] = (da_r, da_z, da_n)` and
+/// `dgh[t] = (da_r, da_z, da_n ⊙ r)`.
 #[cube]
-pub(super) fn gate_backward<F: Float>(dh: F, r: F, z: F, n: F, hn: F, h_prev: F) -> GateGrads<F> {
+#[allow(clippy::too_many_arguments)]
+pub(super) fn unit_backward<F: Float>(
+    dh: F,
+    saved: &Tensor<F>,
+    h0: &Tensor<F>,
+    out: &Tensor<F>,
+    dgi: &mut Tensor<F>,
+    dgh: &mut Tensor<F>,
+    t: usize,
+    n: usize,
+    j: usize,
+    hidden: usize,
+) -> UnitGrads<F> {
+    let s_row = t * saved.stride(0) + n * saved.stride(1);
+    let s_c = saved.stride(2);
+    let r = saved[s_row + j * s_c];
+    let z = saved[s_row + (hidden + j) * s_c];
+    let nn = saved[s_row + (2 * hidden + j) * s_c];
+    let hn = saved[s_row + (3 * hidden + j) * s_c];
+    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
     let one = F::new(1.0);
     let dn = dh * (one - z);
-    let dz = dh * (h_prev - n);
-    let da_n = dn * (one - n * n);
+    let dz = dh * (h_prev - nn);
+    let da_n = dn * (one - nn * nn);
     let da_z = dz * z * (one - z);
     let da_r = da_n * hn * r * (one - r);
-    GateGrads::<F> { da_r, da_z, da_n }
+    let dgh_n = da_n * r;
+    let gi_row = t * dgi.stride(0) + n * dgi.stride(1);
+    let gi_c = dgi.stride(2);
+    dgi[gi_row + j * gi_c] = da_r;
+    dgi[gi_row + (hidden + j) * gi_c] = da_z;
+    dgi[gi_row + (2 * hidden + j) * gi_c] = da_n;
+    let gh_row = t * dgh.stride(0) + n * dgh.stride(1);
+    let gh_c = dgh.stride(2);
+    dgh[gh_row + j * gh_c] = da_r;
+    dgh[gh_row + (hidden + j) * gh_c] = da_z;
+    dgh[gh_row + (2 * hidden + j) * gh_c] = dgh_n;
+    UnitGrads::<F> {
+        da_r,
+        da_z,
+        dgh_n,
+        z,
+    }
 }
 
 /// One forward step `t`: reads `gi[t]`, `gh`, `b_hh`, `h_{t−1}`; writes `out[t]`, `saved[t]`
@@ -126,33 +164,26 @@ pub fn gru_step_forward<F: Float>(
     }
     let n = pos / hidden;
     let j = pos % hidden;
-    let gi_row = t * gi.stride(0) + n * gi.stride(1);
-    let gi_c = gi.stride(2);
     let gh_row = n * gh.stride(0);
     let gh_c = gh.stride(1);
     let b_c = b_hh.stride(0);
-    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-    let g = gate_forward::<F>(
-        gi[gi_row + j * gi_c],
-        gi[gi_row + (hidden + j) * gi_c],
-        gi[gi_row + (2 * hidden + j) * gi_c],
+    let h_t = unit_forward::<F>(
+        gi,
+        h0,
+        out,
+        saved,
         gh[gh_row + j * gh_c],
         gh[gh_row + (hidden + j) * gh_c],
         gh[gh_row + (2 * hidden + j) * gh_c],
         b_hh[j * b_c],
         b_hh[(hidden + j) * b_c],
         b_hh[(2 * hidden + j) * b_c],
-        h_prev,
+        t,
+        n,
+        j,
+        hidden,
     );
-    let h_t = g.h;
-    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = h_t;
     h_next[n * h_next.stride(0) + j * h_next.stride(1)] = h_t;
-    let s_row = t * saved.stride(0) + n * saved.stride(1);
-    let s_c = saved.stride(2);
-    saved[s_row + j * s_c] = g.r;
-    saved[s_row + (hidden + j) * s_c] = g.z;
-    saved[s_row + (2 * hidden + j) * s_c] = g.n;
-    saved[s_row + (3 * hidden + j) * s_c] = g.hn;
 }
 
 /// One backward step `t`. `dh_t = dout[t] + Σ_g m[g] + carry`, where `m: [3, N, H]` holds the
@@ -189,29 +220,11 @@ pub fn gru_step_backward<F: Float>(
         + m[m.stride(0) + m_idx]
         + m[2 * m.stride(0) + m_idx]
         + carry[c_idx];
-    let s_row = t * saved.stride(0) + n * saved.stride(1);
-    let s_c = saved.stride(2);
-    let r = saved[s_row + j * s_c];
-    let z = saved[s_row + (hidden + j) * s_c];
-    let nn = saved[s_row + (2 * hidden + j) * s_c];
-    let hn = saved[s_row + (3 * hidden + j) * s_c];
-    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-    let d = gate_backward::<F>(dh, r, z, nn, hn, h_prev);
-    let (da_r, da_z, da_n) = (d.da_r, d.da_z, d.da_n);
-    let gi_row = t * dgi.stride(0) + n * dgi.stride(1);
-    let gi_c = dgi.stride(2);
-    dgi[gi_row + j * gi_c] = da_r;
-    dgi[gi_row + (hidden + j) * gi_c] = da_z;
-    dgi[gi_row + (2 * hidden + j) * gi_c] = da_n;
-    let gh_row = t * dgh.stride(0) + n * dgh.stride(1);
-    let gh_c = dgh.stride(2);
-    dgh[gh_row + j * gh_c] = da_r;
-    dgh[gh_row + (hidden + j) * gh_c] = da_z;
-    dgh[gh_row + (2 * hidden + j) * gh_c] = da_n * r;
+    let g = unit_backward::<F>(dh, saved, h0, out, dgi, dgh, t, n, j, hidden);
     let nx = n * dgh_next.stride(1) + j * dgh_next.stride(2);
     let nx_g = dgh_next.stride(0);
-    dgh_next[nx] = da_r;
-    dgh_next[nx_g + nx] = da_z;
-    dgh_next[2 * nx_g + nx] = da_n * r;
-    carry[c_idx] = dh * z;
+    dgh_next[nx] = g.da_r;
+    dgh_next[nx_g + nx] = g.da_z;
+    dgh_next[2 * nx_g + nx] = g.dgh_n;
+    carry[c_idx] = dh * g.z;
 }

@@ -8,8 +8,8 @@
 //!   hidden units `s·BJ .. (s+1)·BJ`;
 //! - a unit (thread) owns `RPT` consecutive rows of one hidden unit `j` — in the forward pass
 //!   the three gate pre-activations of those `RPT × 1` outputs, in the backward pass their
-//!   `dh_t`, so the gate math of the element-wise kernels (`gru_kernel.rs`'s `gate_forward` and
-//!   `gate_backward`, shared) runs on registers
+//!   `dh_t`, so the gate math of the element-wise kernels (`gru_kernel.rs`'s `unit_forward` and
+//!   `unit_backward`, shared) runs on registers
 //!   right after the product, and the backward pass's `carry = dh_{t+1} ⊙ z_{t+1}` never leaves
 //!   the unit;
 //! - per step the cube stages the `BN` rows of `h_{t−1}` (forward) or `dgh_{t+1}` (backward) from
@@ -44,7 +44,7 @@
 
 use cubecl::prelude::*;
 
-use super::gru_kernel::{gate_backward, gate_forward, previous_hidden};
+use super::gru_kernel::{unit_backward, unit_forward};
 
 /// Arrives at the grid-wide barrier of step `target / CUBE_COUNT` and waits until `target`
 /// cubes have arrived (see the module doc for `fence`).
@@ -223,28 +223,22 @@ pub fn gru_persistent_forward<F: Float, I: Int>(
             for i in 0..rpt {
                 let n = row0 + i;
                 if n < batch {
-                    let gi_row = t * gi.stride(0) + n * gi.stride(1);
-                    let gi_c = gi.stride(2);
-                    let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-                    let g = gate_forward::<F>(
-                        gi[gi_row + j * gi_c],
-                        gi[gi_row + (hidden + j) * gi_c],
-                        gi[gi_row + (2 * hidden + j) * gi_c],
+                    unit_forward::<F>(
+                        gi,
+                        h0,
+                        out,
+                        saved,
                         acc[3 * i],
                         acc[3 * i + 1],
                         acc[3 * i + 2],
                         br,
                         bz,
                         bnn,
-                        h_prev,
+                        t,
+                        n,
+                        j,
+                        hidden,
                     );
-                    out[t * out.stride(0) + n * out.stride(1) + j * out.stride(2)] = g.h;
-                    let s_row = t * saved.stride(0) + n * saved.stride(1);
-                    let s_c = saved.stride(2);
-                    saved[s_row + j * s_c] = g.r;
-                    saved[s_row + (hidden + j) * s_c] = g.z;
-                    saved[s_row + (2 * hidden + j) * s_c] = g.n;
-                    saved[s_row + (3 * hidden + j) * s_c] = g.hn;
                 }
             }
         }
@@ -361,26 +355,8 @@ pub fn gru_persistent_backward<F: Float, I: Int>(
                         let dh = acc[i]
                             + carry[i]
                             + dout[t * dout.stride(0) + n * dout.stride(1) + j * dout.stride(2)];
-                        let s_row = t * saved.stride(0) + n * saved.stride(1);
-                        let s_c = saved.stride(2);
-                        let r = saved[s_row + j * s_c];
-                        let z = saved[s_row + (hidden + j) * s_c];
-                        let nn = saved[s_row + (2 * hidden + j) * s_c];
-                        let hn = saved[s_row + (3 * hidden + j) * s_c];
-                        let h_prev = previous_hidden::<F>(h0, out, t, n, j);
-                        let d = gate_backward::<F>(dh, r, z, nn, hn, h_prev);
-                        let (da_r, da_z, da_n) = (d.da_r, d.da_z, d.da_n);
-                        let gi_row = t * dgi.stride(0) + n * dgi.stride(1);
-                        let gi_c = dgi.stride(2);
-                        dgi[gi_row + j * gi_c] = da_r;
-                        dgi[gi_row + (hidden + j) * gi_c] = da_z;
-                        dgi[gi_row + (2 * hidden + j) * gi_c] = da_n;
-                        let gh_row = t * dgh.stride(0) + n * dgh.stride(1);
-                        let gh_c = dgh.stride(2);
-                        dgh[gh_row + j * gh_c] = da_r;
-                        dgh[gh_row + (hidden + j) * gh_c] = da_z;
-                        dgh[gh_row + (2 * hidden + j) * gh_c] = da_n * r;
-                        carry[i] = dh * z;
+                        let g = unit_backward::<F>(dh, saved, h0, out, dgi, dgh, t, n, j, hidden);
+                        carry[i] = dh * g.z;
                     }
                 }
             }
