@@ -6,6 +6,11 @@
 //! one relaxed atomic load. The syncs serialise host and device, so the phases' sum exceeds the
 //! unprofiled step time by the overlap that the syncs remove; the phases say where the time
 //! goes, the unprofiled median says how much there is.
+//!
+//! With `FPMEM_MARKS=1` in the environment every mark is also printed to stderr as
+//! `[fpmem mark] NAME`; together with CubeCL's kernel log on stderr (`cubecl.toml`:
+//! `[profiling.logger]` `level = "minimal"`, `stderr = true`) that attributes each launched
+//! kernel to a phase of the step (what `scripts/launches.py` counts).
 
 use std::cell::RefCell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,6 +37,12 @@ pub fn enabled() -> bool {
     ON.load(Ordering::Relaxed)
 }
 
+/// Whether `FPMEM_MARKS=1` asks for the marks on stderr (read once).
+fn print_marks() -> bool {
+    static PRINT: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *PRINT.get_or_init(|| std::env::var("FPMEM_MARKS").is_ok_and(|v| v == "1"))
+}
+
 /// Ends the phase `name` (it began at the previous mark, or at [`start`]).
 pub fn mark<B: Backend>(device: &B::Device, name: &'static str) {
     if !enabled() {
@@ -39,6 +50,9 @@ pub fn mark<B: Backend>(device: &B::Device, name: &'static str) {
     }
     let _ = B::sync(device);
     let now = Instant::now();
+    if print_marks() {
+        eprintln!("[fpmem mark] {name}");
+    }
     MARKS.with(|m| {
         let mut m = m.borrow_mut();
         if let Some(prev) = m.0 {
@@ -54,6 +68,9 @@ pub fn start<B: Backend>(device: &B::Device) {
         return;
     }
     let _ = B::sync(device);
+    if print_marks() {
+        eprintln!("[fpmem mark] start");
+    }
     MARKS.with(|m| *m.borrow_mut() = (Some(Instant::now()), Vec::new()));
 }
 

@@ -109,6 +109,6 @@ fn fused_ln_tanh_equals_generic_on_wgpu() {
     for r in &reports {
         println!("{r}");
     }
-    assert_eq!(reports.len(), 4, "two shapes × outputs, gradients");
+    assert_eq!(reports.len(), 6, "three shapes × outputs, gradients");
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One device call for the CUDA-speed issue after the two-stage row sums (src/rows.rs) and the
+# One device call for the CUDA-speed issue after the two-stage row sums (src/rows.rs), the
+# row-per-cube fused tanh(LayerNorm) kernels (src/fp/ln_tanh_kernel.rs) and the
 # cubek-kernel switch (FPMEM_MATMUL, src/matmul.rs): conformance of the fused GRU paths against
 # an f32 reference, cubek's matmul kernels at the step's large shapes (`bench ops`), every
 # method's learning step with the default kernel and with the fastest cubek kernel of `bench ops`,
@@ -23,9 +24,16 @@ if [ -n "${BASE:-}" ]; then
   mark "new: $F"
   b 40 --agent fb-gru --window 32
 fi
+# The row-per-cube fused tanh(LayerNorm) kernels (off by default) against the default, FB-GRU
+# and FB-stack; markers say which is which.
+mark "FPMEM_FUSED_LN=fused"
+FPMEM_FUSED_LN=fused b 40 --agent fb-gru --window 32
+FPMEM_FUSED_LN=fused b 30 --agent fb-stack --window 4
+mark "default"
+b 30 --agent fb-stack --window 4
 b 50 --agent fb-gru --window 32 --phases
-log "selftest fused-gru + precise-matmul (f32 reference), per-step then persistent"
-timeout 90 "$F" selftest --backend cuda --only fused-gru,precise-matmul > "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
+log "selftest fused-gru + precise-matmul + fused-ln (f32 reference), per-step then persistent"
+timeout 90 "$F" selftest --backend cuda --only fused-gru,precise-matmul,fused-ln > "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
 left && FPMEM_GRU_PERSISTENT=on timeout 90 "$F" selftest --backend cuda --only fused-gru >> "$OUT/selftest.txt" 2>&1; echo "rc $?" >> "$OUT/selftest.txt"
 # Nsight Compute per-kernel times of one FB-GRU L = 32 step (last, or right here with NCU_EARLY=1).
 profile() {

@@ -1,19 +1,23 @@
 //! `tanh(LayerNorm(x))`, the first layer's normalisation of [`super::nets::Pre`]
 //! (`algorithms.md` §3), as one fused operation on the raw CubeCL backends (see
-//! `src/cube.rs`): one launch forward and three backward (one row kernel of
-//! `ln_tanh_kernel.rs`, the two column sums for `dγ`, `dβ`) instead of Burn's ten forward
+//! `src/cube.rs`): one launch forward and three backward (the row kernel of
+//! `ln_tanh_kernel.rs`, then the two stages of the column sums for `dγ` and `dβ`, both at once
+//! over an `[R, 2W]` matrix, [`crate::rows::sum_rows`]) instead of Burn's ten forward
 //! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
 //! that backward. Elsewhere it is `tanh(LayerNorm(x))` through [`crate::rows::layer_norm`]
 //! (Burn's `LayerNorm` with two-stage row sums), the reference the kernels are compared against
 //! (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA).
 //!
-//! **Off by default** (`FPMEM_FUSED_LN=fused` turns it on). Measured on an H100 (BENCHMARKS.md,
-//! 2026-12-14): the kernels are correct (≤ 3.3e-7) but make the paper-scale learning step
-//! slower, FB-GRU L = 32 54.2 ms with them against 42.1 ms without, FB-stack 18.9 against
-//! 13.8 ms. They run one thread per row and walk the row serially, so neighbouring threads read
-//! addresses a whole row apart (uncoalesced) and a 512-row batch fills a few hundred threads;
-//! saving launches does not pay for that. A row-per-cube kernel with plane reductions is the
-//! rewrite that could win.
+//! Counted on WGPU (`scripts/launches.py`, CPU box, 2026-12-14, `--preset small`): an FB-GRU
+//! (L = 8) learning step launches 1,228 kernels with the generic path and 831 with these
+//! kernels, an FB-stack step 1,109 and 712 (launch counts do not depend on the shapes).
+//!
+//! **Off by default** (`FPMEM_FUSED_LN=fused` turns it on) until the GPU has timed the second
+//! version. The first version ran one *thread* per row walking the row serially (uncoalesced
+//! reads, `R` threads in all) and summed `dγ`, `dβ` with Burn's one-stage `sum_dim(0)`; it was
+//! correct (≤ 3.3e-7) but slower on an H100 (BENCHMARKS.md, 2026-12-14): FB-GRU L = 32 54.2 ms
+//! with it against 42.1 ms without, FB-stack 18.9 against 13.8 ms. The kernels now run one
+//! *cube* per row, coalesced, with shared-memory row sums, and the column sums in two stages.
 //!
 //! LayerNorm's ε is Burn's default, 1e-5 (what every `Pre` is built with; `LayerNorm` keeps
 //! its ε private).
@@ -68,13 +72,13 @@ pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>)
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
-    use super::super::ln_tanh_kernel::{ln_tanh_backward, ln_tanh_forward};
+    use super::super::ln_tanh_kernel::{MAX_CUBES, ln_tanh_backward, ln_tanh_forward, units_for};
     use super::EPSILON;
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
     use crate::cube::WgpuRaw;
-    use crate::cube::{elementwise_dims, prim, run_as, wrap};
+    use crate::cube::{prim, run_as, wrap};
     use burn::backend::Autodiff;
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -85,6 +89,17 @@ mod imp {
     use burn::tensor::ops::FloatTensor;
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
+
+    /// Cube count, cube dimension and units per cube for `rows` rows of width `w` (one cube per
+    /// row, at most `MAX_CUBES` cubes).
+    fn row_cubes(rows: usize, w: usize) -> (cubecl::CubeCount, cubecl::CubeDim, usize) {
+        let units = units_for(w);
+        (
+            cubecl::CubeCount::new_1d(rows.clamp(1, MAX_CUBES) as u32),
+            cubecl::CubeDim::new_1d(units as u32),
+            units,
+        )
+    }
 
     /// `x: [R, W]`, `gamma`, `beta: [W]`.
     pub(super) type Inputs<B> = (Tensor<B, 2>, Tensor<B, 1>, Tensor<B, 1>);
@@ -154,7 +169,7 @@ mod imp {
             let mean: CubeTensor<R> = prim(Tensor::<Self, 1>::empty([rows], &device));
             let rstd: CubeTensor<R> = prim(Tensor::<Self, 1>::empty([rows], &device));
             let client = x.client.clone();
-            let (count, dim) = elementwise_dims(&client, rows);
+            let (count, dim, units) = row_cubes(rows, w);
             ln_tanh_forward::launch::<F, R>(
                 &client,
                 count,
@@ -168,6 +183,7 @@ mod imp {
                 rows,
                 w,
                 EPSILON as f32,
+                units,
             );
             (y, mean, rstd)
         }
@@ -179,11 +195,10 @@ mod imp {
             let xv: Tensor<Self, 2> = wrap(x.clone());
             let [rows, w] = xv.dims();
             let device = xv.device();
-            let empty = || prim::<Self, 2>(Tensor::<Self, 2>::empty([rows, w], &device));
-            let (dx, du, dux): (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) =
-                (empty(), empty(), empty());
+            let dx: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([rows, w], &device));
+            let parts: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([rows, 2, w], &device));
             let client = x.client.clone();
-            let (count, dim) = elementwise_dims(&client, rows);
+            let (count, dim, units) = row_cubes(rows, w);
             ln_tanh_backward::launch::<F, R>(
                 &client,
                 count,
@@ -195,13 +210,15 @@ mod imp {
                 rstd.into_tensor_arg(),
                 dy.into_tensor_arg(),
                 dx.clone().into_tensor_arg(),
-                du.clone().into_tensor_arg(),
-                dux.clone().into_tensor_arg(),
+                parts.clone().into_tensor_arg(),
                 rows,
                 w,
+                units,
             );
-            let dgamma = wrap::<Self, 2>(dux).sum_dim(0).reshape([w]);
-            let dbeta = wrap::<Self, 2>(du).sum_dim(0).reshape([w]);
+            // [R, 2W] → [2W] in two stages (`rows::sum_rows`), then dγ = the first W, dβ the rest.
+            let sums = crate::rows::sum_rows(wrap::<Self, 3>(parts).reshape([rows, 2 * w]));
+            let dgamma = sums.clone().narrow(0, 0, w);
+            let dbeta = sums.narrow(0, w, w);
             (dx, prim(dgamma), prim(dbeta))
         }
     }
@@ -255,7 +272,8 @@ mod imp {
 
 /// The fused operation against the generic one on backend `B` (part of `fpmem selftest`, name
 /// `fused-ln`): outputs and the gradients of `x`, `γ`, `β` (each ÷ max(1, max |reference|)) for
-/// a `[3, 5, 7]` input (row-padded on CUDA) and a `[40, 64]` one. Empty when `B` has no fused
+/// a `[3, 5, 7]` input (row-padded on CUDA; narrower than a cube), a `[40, 64]` one and a
+/// `[2, 3, 300]` one (a cube of 128 units, some with three columns and some with two). Empty when `B` has no fused
 /// kernels.
 ///
 /// # Errors
@@ -272,7 +290,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     }
     let was = enabled();
     let mut out = Vec::new();
-    for dims in [vec![3usize, 5, 7], vec![40, 64]] {
+    for dims in [vec![3usize, 5, 7], vec![40, 64], vec![2, 3, 300]] {
         let w = *dims.last().unwrap_or(&1);
         // Non-trivial γ, β (Burn starts them at 1 and 0).
         let mut norm = LayerNormConfig::new(w)

@@ -1,9 +1,49 @@
-//! CubeCL kernels of [`super::ln_tanh`]: `y = tanh(LayerNorm(x))` over the last axis, one
-//! thread per row (rows `R`, width `D`; every index through the tensor's strides).
+//! CubeCL kernels of [`super::ln_tanh`]: `y = tanh(LayerNorm(x))` over the last axis, **one cube
+//! per row** (rows `R`, width `W`; every index through the tensor's strides).
 //!
-//! Layouts: `x, y, dy, dx, du, dux: [R, D]`, `gamma, beta: [D]`, `mean, rstd: [R]`.
+//! A cube of `units` units (a power of two, see [`units_for`]) takes row `r`, its units read
+//! the columns `u, u + units, …` (consecutive units, consecutive addresses: coalesced), and the
+//! row statistics are summed across the cube in shared memory ([`cube_sum`], `log₂ units`
+//! halving steps). Cubes walk the rows `CUBE_POS, CUBE_POS + CUBE_COUNT, …`, so a launch of at
+//! most 65,535 cubes covers any row count. (The first version of these kernels ran one *thread*
+//! per row, walking the row serially: uncoalesced reads and only `R` threads, slower on an H100
+//! than the ten to twenty stock launches it replaced.)
+//!
+//! Layouts: `x, y, dy, dx: [R, W]`, `gamma, beta: [W]`, `mean, rstd: [R]`,
+//! `parts: [R, 2, W]` (per row `u x̂` then `u`, whose sums over the rows are `dγ` and `dβ`).
 
 use cubecl::prelude::*;
+
+/// The cube size for rows of width `w`: a power of two, about `w / 4` (four columns per unit),
+/// between 32 and 256.
+pub fn units_for(w: usize) -> usize {
+    w.div_ceil(4).next_power_of_two().clamp(32, 256)
+}
+
+/// The most cubes one launch starts (the rows are walked with a stride of the cube count).
+pub const MAX_CUBES: usize = 65_535;
+
+/// `Σ v` over the cube's units (every unit gets the total). `buf` holds `CUBE_DIM` values, and
+/// `CUBE_DIM` is a power of two.
+#[cube]
+fn cube_sum<F: Float>(buf: &mut SharedMemory<F>, v: F) -> F {
+    let u = UNIT_POS as usize;
+    buf[u] = v;
+    sync_cube();
+    let mut s = (CUBE_DIM as usize) / 2;
+    while s > 0 {
+        if u < s {
+            let a = buf[u] + buf[u + s];
+            buf[u] = a;
+        }
+        sync_cube();
+        s /= 2;
+    }
+    let total = buf[0];
+    // Nobody overwrites `buf` before every unit has read the total.
+    sync_cube();
+    total
+}
 
 /// Forward: per row `μ = mean(x)`, `σ² = mean((x − μ)²)` (two passes, as Burn's
 /// `layer_norm`), `ρ = 1 / √(σ² + ε)`, `y = tanh((x − μ) ρ γ + β)`; saves `μ`, `ρ`.
@@ -19,37 +59,48 @@ pub fn ln_tanh_forward<F: Float>(
     rows: usize,
     width: usize,
     eps: f32,
+    #[comptime] units: usize,
 ) {
-    let r = ABSOLUTE_POS;
-    if r >= rows {
-        terminate!();
+    let mut buf = SharedMemory::<F>::new(units);
+    let u = UNIT_POS as usize;
+    let (xc, yc, gc, bc) = (x.stride(1), y.stride(1), gamma.stride(0), beta.stride(0));
+    let w = F::cast_from(width);
+    let mut r = CUBE_POS;
+    while r < rows {
+        let xr = r * x.stride(0);
+        let mut s = F::new(0.0);
+        let mut j = u;
+        while j < width {
+            s += x[xr + j * xc];
+            j += units;
+        }
+        let mu = cube_sum::<F>(&mut buf, s) / w;
+        let mut q = F::new(0.0);
+        j = u;
+        while j < width {
+            let c = x[xr + j * xc] - mu;
+            q += c * c;
+            j += units;
+        }
+        let rho = F::new(1.0) / F::sqrt(cube_sum::<F>(&mut buf, q) / w + F::cast_from(eps));
+        let yr = r * y.stride(0);
+        j = u;
+        while j < width {
+            let a = (x[xr + j * xc] - mu) * rho * gamma[j * gc] + beta[j * bc];
+            y[yr + j * yc] = F::tanh(a);
+            j += units;
+        }
+        if u == 0 {
+            mean[r * mean.stride(0)] = mu;
+            rstd[r * rstd.stride(0)] = rho;
+        }
+        r += CUBE_COUNT;
     }
-    let xr = r * x.stride(0);
-    let xc = x.stride(1);
-    let mut sum = F::new(0.0);
-    for j in 0..width {
-        sum += x[xr + j * xc];
-    }
-    let mu = sum / F::cast_from(width);
-    let mut sq = F::new(0.0);
-    for j in 0..width {
-        let c = x[xr + j * xc] - mu;
-        sq += c * c;
-    }
-    let rho = F::new(1.0) / F::sqrt(sq / F::cast_from(width) + F::cast_from(eps));
-    let yr = r * y.stride(0);
-    let yc = y.stride(1);
-    for j in 0..width {
-        let a = (x[xr + j * xc] - mu) * rho * gamma[j * gamma.stride(0)] + beta[j * beta.stride(0)];
-        y[yr + j * yc] = F::tanh(a);
-    }
-    mean[r * mean.stride(0)] = mu;
-    rstd[r * rstd.stride(0)] = rho;
 }
 
 /// Backward: with `u = dy (1 − y²)` (the gradient at the LayerNorm output), `x̂ = (x − μ) ρ`,
-/// `g = u γ`: `dx = ρ (g − mean(g) − x̂ mean(g x̂))`; writes `du = u` and `dux = u x̂`, whose sums
-/// over rows are `dβ` and `dγ`.
+/// `g = u γ`: `dx = ρ (g − mean(g) − x̂ mean(g x̂))`; writes `parts[r, 0, ·] = u x̂` and
+/// `parts[r, 1, ·] = u`, whose sums over the rows are `dγ` and `dβ`.
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn ln_tanh_backward<F: Float>(
@@ -60,37 +111,47 @@ pub fn ln_tanh_backward<F: Float>(
     rstd: &Tensor<F>,
     dy: &Tensor<F>,
     dx: &mut Tensor<F>,
-    du: &mut Tensor<F>,
-    dux: &mut Tensor<F>,
+    parts: &mut Tensor<F>,
     rows: usize,
     width: usize,
+    #[comptime] units: usize,
 ) {
-    let r = ABSOLUTE_POS;
-    if r >= rows {
-        terminate!();
-    }
-    let mu = mean[r * mean.stride(0)];
-    let rho = rstd[r * rstd.stride(0)];
+    let mut buf = SharedMemory::<F>::new(units);
+    let u = UNIT_POS as usize;
     let one = F::new(1.0);
-    let mut sum_g = F::new(0.0);
-    let mut sum_gx = F::new(0.0);
-    for j in 0..width {
-        let yv = y[r * y.stride(0) + j * y.stride(1)];
-        let u = dy[r * dy.stride(0) + j * dy.stride(1)] * (one - yv * yv);
-        let xh = (x[r * x.stride(0) + j * x.stride(1)] - mu) * rho;
-        let g = u * gamma[j * gamma.stride(0)];
-        sum_g += g;
-        sum_gx += g * xh;
-        du[r * du.stride(0) + j * du.stride(1)] = u;
-        dux[r * dux.stride(0) + j * dux.stride(1)] = u * xh;
-    }
     let w = F::cast_from(width);
-    let mg = sum_g / w;
-    let mgx = sum_gx / w;
-    for j in 0..width {
-        let u = du[r * du.stride(0) + j * du.stride(1)];
-        let xh = (x[r * x.stride(0) + j * x.stride(1)] - mu) * rho;
-        let g = u * gamma[j * gamma.stride(0)];
-        dx[r * dx.stride(0) + j * dx.stride(1)] = rho * (g - mg - xh * mgx);
+    let gc = gamma.stride(0);
+    let mut r = CUBE_POS;
+    while r < rows {
+        let mu = mean[r * mean.stride(0)];
+        let rho = rstd[r * rstd.stride(0)];
+        let (xr, yr, dyr) = (r * x.stride(0), r * y.stride(0), r * dy.stride(0));
+        let pr = r * parts.stride(0);
+        let mut sg = F::new(0.0);
+        let mut sgx = F::new(0.0);
+        let mut j = u;
+        while j < width {
+            let yv = y[yr + j * y.stride(1)];
+            let uu = dy[dyr + j * dy.stride(1)] * (one - yv * yv);
+            let xh = (x[xr + j * x.stride(1)] - mu) * rho;
+            let g = uu * gamma[j * gc];
+            sg += g;
+            sgx += g * xh;
+            parts[pr + j * parts.stride(2)] = uu * xh;
+            parts[pr + parts.stride(1) + j * parts.stride(2)] = uu;
+            j += units;
+        }
+        let mg = cube_sum::<F>(&mut buf, sg) / w;
+        let mgx = cube_sum::<F>(&mut buf, sgx) / w;
+        let dxr = r * dx.stride(0);
+        j = u;
+        while j < width {
+            let uu = parts[pr + parts.stride(1) + j * parts.stride(2)];
+            let xh = (x[xr + j * x.stride(1)] - mu) * rho;
+            let g = uu * gamma[j * gc];
+            dx[dxr + j * dx.stride(1)] = rho * (g - mg - xh * mgx);
+            j += units;
+        }
+        r += CUBE_COUNT;
     }
 }
