@@ -68,12 +68,9 @@ impl<B: Backend> MemEnc<B> {
         x: Tensor<B, 3>,
         first_step: Tensor<B, 1, Int>,
     ) -> Result<Tensor<B, 2>> {
-        let [n, l, _] = x.dims();
         let tokens = self.pre.forward(x);
         let state = self.core.init_state_at(first_step);
-        let y = self.core.forward_sequence_outputs(tokens, state)?;
-        let h = self.core.output_width();
-        let last = y.slice([0..n, l - 1..l]).reshape([n, h]);
+        let last = self.core.forward_sequence_last(tokens, state)?;
         Ok(relu(self.out.forward(last)))
     }
 

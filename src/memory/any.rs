@@ -328,6 +328,17 @@ impl<B: Backend> MemoryModel<B> for AnyMemory<B> {
         }
     }
 
+    fn forward_sequence_last(&self, x: Tensor<B, 3>, state: AnyState<B>) -> Result<Tensor<B, 2>> {
+        match (self, state) {
+            (AnyMemory::Gru(m), AnyState::Gru(s)) => m.forward_sequence_last(x, s),
+            (AnyMemory::S4d(m), AnyState::S4d(s)) => m.forward_sequence_last(x, s),
+            (AnyMemory::Transformer(m), AnyState::Transformer(s)) => m.forward_sequence_last(x, s),
+            (AnyMemory::Stack(m), AnyState::Stack(s)) => m.forward_sequence_last(x, s),
+            (AnyMemory::NoMemory(m), AnyState::NoMemory(s)) => m.forward_sequence_last(x, s),
+            (m, s) => Err(mismatch(m.kind(), s.kind())),
+        }
+    }
+
     fn step(&self, x: Tensor<B, 2>, state: AnyState<B>) -> Result<(Tensor<B, 2>, AnyState<B>)> {
         dispatch!(self, state, |m, s| m.step(x, s))
     }

@@ -8,7 +8,7 @@
 //! |---|---|
 //! | `step_vs_sequence/{zero,carried,offset}` | `L` calls of `step` ≡ one `forward_sequence` (outputs and final state) from a zero state, from a state carried over a prefix, and from `init_state_at` with per-row episode steps |
 //! | `split_sequence` | `forward_sequence(x[0..L])` ≡ `forward_sequence(x[0..p])` then `forward_sequence(x[p..L])` from the carried state |
-//! | `outputs_only` | `forward_sequence_outputs` ≡ `forward_sequence(..).0` (from a carried state) |
+//! | `outputs_only` | `forward_sequence_outputs` ≡ `forward_sequence(..).0`, and `forward_sequence_last` ≡ its last row for `L` tokens and for 1 (from a carried state) |
 //! | `causality` | changing input `t` changes no output before `t` (and does change output `t`) |
 //! | `batch_invariance` | a batch of one gives the same result as its row in a larger batch |
 //! | `state_shapes` | state tensor shapes = `state_shapes(N, steps)` after init, steps and sequences |
@@ -352,7 +352,8 @@ pub fn check_split_sequence<B: Backend, M: MemoryModel<B>>(
     ))
 }
 
-/// `forward_sequence_outputs` ≡ `forward_sequence(..).0`, from a carried state.
+/// `forward_sequence_outputs` ≡ `forward_sequence(..).0`, and `forward_sequence_last` ≡ its
+/// last row (for the whole sequence and for its first token alone), from a carried state.
 ///
 /// # Errors
 /// Propagates an error of the model.
@@ -366,14 +367,21 @@ pub fn check_outputs_only<B: Backend, M: MemoryModel<B>>(
     let (s0, _) = start_state(model, Start::Carried, shape, device)?;
     let x = randn([shape.batch, shape.len, model.input_width()], device);
     let (y, _) = model.forward_sequence(x.clone(), s0.clone())?;
-    let y2 = model.forward_sequence_outputs(x, s0)?;
-    let d = max_abs_diff(y, y2);
+    let y2 = model.forward_sequence_outputs(x.clone(), s0.clone())?;
+    let d = max_abs_diff(y.clone(), y2);
+    // The last output alone, for the whole sequence and for its first token only (a frame
+    // stack takes another path when the sequence is shorter than its k frames).
+    let [n, l, h] = y.dims();
+    let last = model.forward_sequence_last(x.clone(), s0.clone())?;
+    let d_last = max_abs_diff(y.clone().narrow(1, l - 1, 1).reshape([n, h]), last);
+    let first = model.forward_sequence_last(x.narrow(1, 0, 1), s0)?;
+    let d_first = max_abs_diff(y.narrow(1, 0, 1).reshape([n, h]), first);
     Ok(CheckReport::diff(
         "outputs_only",
         name,
-        d,
+        nan_max(d, nan_max(d_last, d_first)),
         tol,
-        String::new(),
+        format!("outputs {d:.2e}, last output {d_last:.2e}, of the first token {d_first:.2e}"),
     ))
 }
 

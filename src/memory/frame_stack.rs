@@ -208,6 +208,25 @@ impl<B: Backend> MemoryModel<B> for FrameStack<B> {
         ))
     }
 
+    /// `x: [N, L, D] → y_{L−1}: [N, k·D]`: with `L ≥ k` the last `k` tokens of `x` side by side
+    /// (no stacking of the other steps, and no history), else the last row of
+    /// [`forward_sequence`](MemoryModel::forward_sequence).
+    fn forward_sequence_last(
+        &self,
+        x: Tensor<B, 3>,
+        state: FrameStackState<B>,
+    ) -> Result<Tensor<B, 2>> {
+        self.check_state(&state)?;
+        check_sequence(MemoryKind::Stack, x.dims(), self.d_input, state.batch)?;
+        let [n, l, d] = x.dims();
+        let k = self.frames;
+        if l >= k {
+            return Ok(x.narrow(1, l - k, k).reshape([n, k * d]));
+        }
+        let (y, _) = self.forward_sequence(x, state)?;
+        Ok(y.narrow(1, l - 1, 1).reshape([n, k * d]))
+    }
+
     /// `x: [N, D] → y: [N, k·D]`.
     fn step(
         &self,

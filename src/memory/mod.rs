@@ -136,6 +136,20 @@ pub trait MemoryModel<B: Backend>: Module<B> {
         Ok(self.forward_sequence(x, state)?.0)
     }
 
+    /// The last output of [`forward_sequence_outputs`](Self::forward_sequence_outputs),
+    /// `y[:, L − 1]: [N, H]`, which is all a window encoder keeps. Models may compute only that:
+    /// the frame stack's last output is the window's last `k` tokens side by side, so it skips
+    /// the other `L − 1` stacks (and their launches on a GPU).
+    ///
+    /// # Errors
+    /// As [`forward_sequence`](Self::forward_sequence).
+    fn forward_sequence_last(&self, x: Tensor<B, 3>, state: Self::State) -> Result<Tensor<B, 2>> {
+        let [n, l, _] = x.dims();
+        let y = self.forward_sequence_outputs(x, state)?;
+        let h = y.dims()[2];
+        Ok(y.narrow(1, l - 1, 1).reshape([n, h]))
+    }
+
     /// Advances the state by one token.
     ///
     /// - `x`: `[N, D]`, `N` equal to the state's batch size.
