@@ -69,10 +69,23 @@ pub fn add_to_rows<B: Backend>(x: Tensor<B, 2>, b: Tensor<B, 1>) -> Tensor<B, 2>
     (x.reshape([s, r / s, c]) + b.reshape([1, 1, c])).reshape([r, c])
 }
 
-/// `layer(x)` for a Burn `Linear` on `x: [..., in]` → `[..., out]`: the product through
-/// [`crate::matmul::matmul`] (so the kernel `FPMEM_MATMUL` selects, or full f32 with TF32 off,
-/// applies to it) over the flattened rows, and the bias through [`add_to_rows`]. Same function
-/// as `layer.forward(x)` (up to the order of f32 additions), same parameters and record.
+/// From this many rows on, [`linear`] splits its product into row blocks (a split-K weight
+/// gradient, see there).
+pub const SPLIT_ROWS: usize = 4096;
+
+/// `layer(x)` for a Burn `Linear` on `x: [..., in]` → `[..., out]` over the flattened rows `R`,
+/// the bias through [`add_to_rows`]. Same function as `layer.forward(x)` (up to the order of
+/// f32 additions), same parameters and record.
+///
+/// - `R < SPLIT_ROWS`, or TF32 off: the product `[R, in] × [in, out]` through
+///   [`crate::matmul::matmul`] (so the kernel `FPMEM_MATMUL` selects, or full f32, applies).
+/// - `R ≥ SPLIT_ROWS` (the `L · N` tokens of a sequence batch): the product of
+///   `[S, R / S, in]` with the weight broadcast over the `S = row_blocks(R)` blocks. The
+///   forward is the same product; the weight's gradient `xᵀ dy`, whose reduction dimension is
+///   all `R` rows, becomes `S` products of `R / S` rows and a sum over the blocks (Burn's
+///   autodiff sums a broadcast operand's gradient). As one product it had an output of only
+///   `in × out` (`21 × 512` for the first `Pre` layer: 16 cubes walking 16,384 rows, 0.66 ms
+///   on an H200, 2026-12-15 profile) where the split runs `S` times as many cubes.
 pub fn linear<B: Backend, const D: usize>(
     layer: &burn::nn::Linear<B>,
     x: Tensor<B, D>,
@@ -82,7 +95,14 @@ pub fn linear<B: Backend, const D: usize>(
     let rows = dims[..D - 1].iter().product::<usize>();
     let w = layer.weight.val();
     let d_out = w.dims()[1];
-    let y = crate::matmul::matmul(x.reshape([rows, d_in]), w);
+    let s = row_blocks(rows);
+    let y = if rows >= SPLIT_ROWS && s > 1 && crate::matmul::tf32() {
+        x.reshape([s, rows / s, d_in])
+            .matmul(w.unsqueeze_dim::<3>(0))
+            .reshape([rows, d_out])
+    } else {
+        crate::matmul::matmul(x.reshape([rows, d_in]), w)
+    };
     let y = match &layer.bias {
         Some(b) => add_to_rows(y, b.val()),
         None => y,
@@ -141,6 +161,43 @@ mod tests {
             .max()
             .into_scalar();
         assert!(d < 1e-5, "differs by {d}");
+    }
+
+    #[test]
+    fn split_linear_equals_the_layers_forward_with_gradients() {
+        type A = Autodiff<B>;
+        let dev = Default::default();
+        // 4,096 rows: split into 64 blocks of 64; 100 rows: one product.
+        for (n, l) in [(64usize, 64usize), (4, 25)] {
+            let layer = burn::nn::LinearConfig::new(3, 5).init::<A>(&dev);
+            let x0 = Tensor::<B, 3>::random([n, l, 3], Distribution::Normal(0.0, 1.0), &dev);
+            let dy = Tensor::<A, 3>::random([n, l, 5], Distribution::Normal(0.0, 1.0), &dev);
+            let run = |split: bool| {
+                let x = Tensor::<A, 3>::from_inner(x0.clone()).require_grad();
+                let y = if split {
+                    linear(&layer, x.clone())
+                } else {
+                    layer.forward(x.clone())
+                };
+                let g = (y.clone() * dy.clone()).sum().backward();
+                let gw = layer.weight.val().grad(&g).unwrap();
+                let gb = layer.bias.as_ref().unwrap().val().grad(&g).unwrap();
+                (y.inner(), x.grad(&g).unwrap(), gw, gb)
+            };
+            let (y1, x1, w1, b1) = run(true);
+            let (y2, x2, w2, b2) = run(false);
+            let d = |a: Tensor<B, 3>, b: Tensor<B, 3>| (a - b).abs().max().into_scalar();
+            assert!(d(y1, y2) < 1e-5, "{n}×{l} values");
+            assert!(d(x1, x2) < 1e-5, "{n}×{l} dx");
+            // Sums over up to 4,096 rows: compared relative to their size.
+            let rel = |a: Tensor<B, 2>, b: Tensor<B, 2>| {
+                let scale = b.clone().abs().max().into_scalar().max(1.0);
+                (a - b).abs().max().into_scalar() / scale
+            };
+            let dw = rel(w1, w2);
+            let db = rel(b1.unsqueeze_dim(0), b2.unsqueeze_dim(0));
+            assert!(dw < 1e-5 && db < 1e-5, "{n}×{l}: dW {dw}, db {db}");
+        }
     }
 
     #[test]

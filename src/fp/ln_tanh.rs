@@ -12,12 +12,15 @@
 //! (L = 8) learning step launches 1,228 kernels with the generic path and 831 with these
 //! kernels, an FB-stack step 1,109 and 712 (launch counts do not depend on the shapes).
 //!
-//! **Off by default** (`FPMEM_FUSED_LN=fused` turns it on) until the GPU has timed the second
-//! version. The first version ran one *thread* per row walking the row serially (uncoalesced
-//! reads, `R` threads in all) and summed `dγ`, `dβ` with Burn's one-stage `sum_dim(0)`; it was
-//! correct (≤ 3.3e-7) but slower on an H100 (BENCHMARKS.md, 2026-12-14): FB-GRU L = 32 54.2 ms
-//! with it against 42.1 ms without, FB-stack 18.9 against 13.8 ms. The kernels now run one
-//! *cube* per row, coalesced, with shared-memory row sums, and the column sums in two stages.
+//! **On by default** since the second version was timed (`FPMEM_FUSED_LN=generic` switches it
+//! off). One NVIDIA H200, 2026-12-15, binary of `06564db`, in one call: FB-GRU L = 32
+//! 33.9 → **29.7 ms** (host enqueue 29.1 → 22.9 ms), FB-stack 15.2 → **12.7 ms**; on CUDA equal
+//! to the generic path within 2.7e-7 (outputs) and 2.3e-7 (gradients). The first version ran
+//! one *thread* per row walking the row serially (uncoalesced reads, `R` threads in all) and
+//! summed `dγ`, `dβ` with Burn's one-stage `sum_dim(0)`; it was correct but slower on an H100
+//! (FB-GRU L = 32 54.2 ms with it against 42.1 ms without, FB-stack 18.9 against 13.8 ms). The
+//! kernels now run one *cube* per row, coalesced, with shared-memory row sums, and the column
+//! sums in two stages.
 //!
 //! LayerNorm's ε is Burn's default, 1e-5 (what every `Pre` is built with; `LayerNorm` keeps
 //! its ε private).
@@ -32,10 +35,10 @@ use crate::cube::Switch;
 /// The ε of every [`super::nets::Pre`]'s LayerNorm (Burn's `LayerNormConfig` default).
 pub const EPSILON: f64 = 1e-5;
 
-static SWITCH: Switch = Switch::new_off("FPMEM_FUSED_LN");
+static SWITCH: Switch = Switch::new("FPMEM_FUSED_LN");
 
-/// Turns the fused kernels on or off for the whole process (default **off**, unless the
-/// environment has `FPMEM_FUSED_LN=fused` or `on`; see the module docs for why).
+/// Turns the fused kernels on or off for the whole process (default on, unless the
+/// environment has `FPMEM_FUSED_LN=generic` or `off`).
 pub fn set_enabled(enabled: bool) {
     SWITCH.set(enabled);
 }
