@@ -112,3 +112,19 @@ fn fused_ln_tanh_equals_generic_on_wgpu() {
     assert_eq!(reports.len(), 6, "three shapes × outputs, gradients");
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_relu_equals_burns_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type Ad = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    assert!(fpmem::fp::relu::available::<Ad>());
+    Ad::seed(&device, 7);
+    let reports = fpmem::fp::relu::check_fused::<Ad>(&device, 0.0).unwrap();
+    for r in &reports {
+        println!("{r}");
+    }
+    assert_eq!(reports.len(), 4, "two shapes × outputs, gradients");
+    assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+}

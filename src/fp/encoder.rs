@@ -3,12 +3,12 @@
 //! ReLU.
 
 use super::nets::{Pre, PreConfig};
+use super::relu::relu;
 use crate::Result;
 use crate::memory::{AnyMemory, AnyState, MemoryConfig, MemoryModel};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Int, Tensor};
 

@@ -26,6 +26,9 @@ mod ln_tanh_kernel;
 pub mod losses;
 pub mod nets;
 pub mod polyak;
+pub mod relu;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod relu_kernel;
 
 use crate::Result;
 use crate::data::TensorBatch;

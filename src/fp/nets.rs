@@ -3,11 +3,12 @@
 //! Initialisation: Burn's `Linear` default (Kaiming-uniform with gain 1/√3, i.e. weights and
 //! biases `U(±1/√fan_in)`) is PyTorch's default, which the authors used (§1); no orthogonal init.
 
+use super::relu::relu;
 use crate::rows::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{relu, tanh};
+use burn::tensor::activation::tanh;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
 

@@ -857,16 +857,22 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
     run_all_with::<B>(device, tol, None, &mut |_| {})
 }
 
-/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim` and
-/// `fused-ln` (the fused-kernel checks of the GRU, of [`crate::optim`] and of
-/// [`crate::fp::ln_tanh`]) and every [`tiny_cases`] name
+/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`
+/// and `fused-relu` (the fused-kernel checks of the GRU, of [`crate::optim`], of
+/// [`crate::fp::ln_tanh`] and of [`crate::fp::relu`]), `precise-matmul`, and every [`tiny_cases`] name
 /// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
-    ["fused-gru", "fused-optim", "fused-ln", "precise-matmul"]
-        .into_iter()
-        .map(String::from)
-        .chain(tiny_cases().into_iter().map(|c| c.name))
-        .collect()
+    [
+        "fused-gru",
+        "fused-optim",
+        "fused-ln",
+        "fused-relu",
+        "precise-matmul",
+    ]
+    .into_iter()
+    .map(String::from)
+    .chain(tiny_cases().into_iter().map(|c| c.name))
+    .collect()
 }
 
 /// [`run_all`], calling `on_report` as each check finishes (for progress on slow backends,
@@ -912,6 +918,11 @@ pub fn run_all_with<B: AutodiffBackend>(
         let optim = crate::optim::check_fused::<B>(device, tol)?;
         optim.iter().for_each(&mut *on_report);
         out.extend(optim);
+    }
+    if selected("fused-relu") {
+        let relu = crate::fp::relu::check_fused::<B>(device, tol)?;
+        relu.iter().for_each(&mut *on_report);
+        out.extend(relu);
     }
     if selected("fused-ln") {
         let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;

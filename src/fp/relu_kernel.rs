@@ -1,0 +1,41 @@
+//! CubeCL kernels of [`super::relu`]: one thread per element, every tensor indexed through its
+//! own shape and strides.
+
+use cubecl::prelude::*;
+
+/// Memory offset of the element with row-major linear index `pos` in `t`.
+#[cube]
+fn offset<F: Float>(t: &Tensor<F>, pos: usize) -> usize {
+    let rank = t.rank();
+    let mut off = 0;
+    let mut rem = pos;
+    for i in 0..rank {
+        let d = rank - 1 - i;
+        let s = t.shape(d);
+        off += (rem % s) * t.stride(d);
+        rem /= s;
+    }
+    off
+}
+
+/// `y = x` where `x > 0`, else 0 — Burn's `relu` (`x ≤ 0` is masked, so NaN stays NaN).
+#[cube(launch)]
+pub fn relu_forward<F: Float>(x: &Tensor<F>, y: &mut Tensor<F>, len: usize) {
+    let pos = ABSOLUTE_POS;
+    if pos >= len {
+        terminate!();
+    }
+    let v = x[offset::<F>(x, pos)];
+    y[offset::<F>(y, pos)] = select(v <= F::new(0.0), F::new(0.0), v);
+}
+
+/// `dx = dy` where the output `y > 0`, else 0 — Burn's `relu_backward` (masks `y ≤ 0`).
+#[cube(launch)]
+pub fn relu_backward<F: Float>(y: &Tensor<F>, dy: &Tensor<F>, dx: &mut Tensor<F>, len: usize) {
+    let pos = ABSOLUTE_POS;
+    if pos >= len {
+        terminate!();
+    }
+    let g = dy[offset::<F>(dy, pos)];
+    dx[offset::<F>(dx, pos)] = select(y[offset::<F>(y, pos)] <= F::new(0.0), F::new(0.0), g);
+}
