@@ -84,6 +84,28 @@ pub(crate) fn is_raw_cube<B: Backend>() -> bool {
     false
 }
 
+/// Memory offset of the element with row-major linear index `pos` in `t`, for the element-wise
+/// kernels that index every tensor through its own shape and strides (CubeCL's allocator pads
+/// rows, and gradients may arrive as strided views): `src/optim/kernel.rs`,
+/// `src/fp/relu_kernel.rs`.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+#[cubecl::cube]
+pub(crate) fn offset<F: cubecl::prelude::Float>(
+    t: &cubecl::prelude::Tensor<F>,
+    pos: usize,
+) -> usize {
+    let rank = t.rank();
+    let mut off = 0;
+    let mut rem = pos;
+    for i in 0..rank {
+        let d = rank - 1 - i;
+        let s = t.shape(d);
+        off += (rem % s) * t.stride(d);
+        rem /= s;
+    }
+    off
+}
+
 /// Cube count and cube size of an element-wise launch over `n` threads.
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) fn elementwise_dims<R: burn_cubecl::CubeRuntime>(

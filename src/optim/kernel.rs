@@ -3,20 +3,7 @@
 
 use cubecl::prelude::*;
 
-/// Memory offset of the element with row-major linear index `pos` in `t`.
-#[cube]
-fn offset<F: Float>(t: &Tensor<F>, pos: usize) -> usize {
-    let rank = t.rank();
-    let mut off = 0;
-    let mut rem = pos;
-    for i in 0..rank {
-        let d = rank - 1 - i;
-        let s = t.shape(d);
-        off += (rem % s) * t.stride(d);
-        rem /= s;
-    }
-    off
-}
+use crate::cube::offset;
 
 /// One Adam step of one parameter tensor of `len` elements, Burn's arithmetic:
 /// `g ← clamp(g, −c, c)` (when `clip == 1`),
