@@ -34,13 +34,11 @@ def main():
     ap.add_argument("--top", type=int, default=25)
     args = ap.parse_args()
     step = None  # list of (phase, kind) of the current profiled step
-    phase_of = []
     for line in open(args.log, errors="replace"):
         if line.startswith("[fpmem mark] "):
             name = line.split("] ", 1)[1].strip()
             if name == "start":
                 step, pending = [], []
-                phase_of = step
                 continue
             if step is not None:
                 step.extend((name, k) for k in pending)

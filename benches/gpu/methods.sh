@@ -7,7 +7,6 @@
 # CUDA builds; writes $OUT/bench_update.jsonl (markers say which binary), torch_update.jsonl.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-300}" ]; }
-mark() { echo "{\"marker\": \"$*\"}" >> "$OUT/bench_update.jsonl"; }
 b() {
   left || return 0
   local f=$1 secs=$2; shift 2

@@ -15,7 +15,6 @@ F="$BIN/fpmem"
 left() { [ "$SECONDS" -lt "${BUDGET:-470}" ]; }
 b() { left || return 0; log "bench update ${*:2}"; timeout "$1" "$F" bench update --backend cuda --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
-mark() { echo "{\"marker\": \"$*\"}" >> "$OUT/bench_update.jsonl"; }
 # With $BASE (a folder holding an older `fpmem`), FB-GRU L = 32 with it first, then with $BIN's,
 # side by side on the same warm machine; markers in bench_update.jsonl say which is which.
 if [ -n "${BASE:-}" ]; then

@@ -1,6 +1,6 @@
 # Sourced by the device-call scripts of this folder: $BIN (default .cuda-bin, the stripped CUDA
 # binaries, unpacked from bins.tar.xz if needed), $OUT (created), the CUDA library path,
-# `log` (a timestamped line on stdout and in $OUT/log.txt) and `ncu_times` (Nsight Compute's
+# `log` (a timestamped line on stdout and in $OUT/log.txt), `mark` and `ncu_times` (Nsight Compute's
 # per-kernel GPU times of one command, as CSV on stdout; `scripts/ncu_summary.py` groups them).
 set -u
 BIN=${BIN:-.cuda-bin}
@@ -10,6 +10,9 @@ mkdir -p "$OUT"
 export CUDA_PATH=${CUDA_PATH:-/usr/local/cuda}
 export LD_LIBRARY_PATH=$PWD/.mujoco/lib:$CUDA_PATH/lib64:${LD_LIBRARY_PATH:-}
 log() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
+# `mark TEXT`: a `{"marker": TEXT}` line in $OUT/bench_update.jsonl (which binary or setting
+# the following `bench update` lines belong to).
+mark() { echo "{\"marker\": \"$*\"}" >> "$OUT/bench_update.jsonl"; }
 NCU=${NCU:-ncu}
 command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
 # `ncu_times SECONDS COMMAND...`: COMMAND under ncu, killed after SECONDS.

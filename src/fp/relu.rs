@@ -45,14 +45,14 @@ pub fn available<B: Backend>() -> bool {
 
 /// `max(x, 0)` element-wise (Burn's `relu`), fused where available.
 pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
-    if enabled() && available::<B>() {
-        #[cfg(any(feature = "cuda", feature = "wgpu"))]
-        let x = match imp::dispatch(x) {
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    let x = match enabled() && available::<B>() {
+        true => match imp::dispatch(x) {
             Ok(y) => return y,
             Err(x) => x,
-        };
-        return burn::tensor::activation::relu(x);
-    }
+        },
+        false => x,
+    };
     burn::tensor::activation::relu(x)
 }
 
