@@ -19,14 +19,17 @@ fn fused_gru_equals_generic_on_wgpu() {
     assert!(gru_fused::available::<Ad>());
     assert!(gru_fused::available::<WgpuBackend>());
     // Both fused paths: the persistent kernels (on llvmpipe a single-cube grid, which the
-    // two narrow cases fit; the wide one takes the per-step kernels) and the per-step kernels.
-    for persistent in [true, false] {
+    // two narrow cases fit; the wide one takes the per-step kernels) and the per-step kernels,
+    // these with Burn's products and with fpmem's tile kernel (`FPMEM_GRU_TILE`; f32 FMAs on
+    // llvmpipe, which has no tensor cores).
+    for (persistent, tile) in [(true, false), (false, false), (false, true)] {
         gru_fused::set_persistent(persistent);
+        gru_fused::set_tile(tile);
         let launches = gru_fused::persistent_launches();
         Ad::seed(&device, 3);
         let reports = conformance::check_fused_gru::<Ad>(&device, 1e-5).unwrap();
         for r in &reports {
-            println!("persistent {persistent}: {r}");
+            println!("persistent {persistent}, tile {tile}: {r}");
         }
         assert_eq!(
             reports.len(),
@@ -43,6 +46,7 @@ fn fused_gru_equals_generic_on_wgpu() {
         }
     }
     gru_fused::set_persistent(true);
+    gru_fused::set_tile(false);
     // The fused path is the one the memory model takes (switch on), and the rest of the
     // conformance checks hold through it: step (generic cell) ≡ sequence (fused loop).
     gru_fused::set_enabled(true);

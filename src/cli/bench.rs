@@ -35,6 +35,10 @@ pub struct OpsArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
     pub backend: BackendKind,
+    /// Product kernels to time at the learning step's shapes (comma separated names of
+    /// `fpmem::matmul::Kernel`: burn, tile, simple-cyclic, …, unit); default: all.
+    #[arg(long, value_delimiter = ',')]
+    pub kernels: Vec<String>,
 }
 
 /// Arguments of `fpmem bench update`.
@@ -284,6 +288,18 @@ fn time_ops<B: burn::tensor::backend::Backend>(
     // without them every line is `Tensor::matmul`). `ᵀ`: the left operand is a transposed view,
     // as in a weight gradient.
     let was = crate::matmul::kernel();
+    let mut kernels = Vec::new();
+    for name in &args.kernels {
+        kernels.push(crate::matmul::Kernel::from_name(name).ok_or_else(|| {
+            crate::Error::InvalidConfig(format!(
+                "unknown product kernel `{name}`; kernels: {}",
+                crate::matmul::Kernel::ALL.map(|k| k.name()).join(", ")
+            ))
+        })?);
+    }
+    if kernels.is_empty() {
+        kernels = crate::matmul::Kernel::ALL.to_vec();
+    }
     for (m, k, n, transposed) in [
         (16384usize, 512usize, 1536usize, false),
         (16384, 1536, 512, false),
@@ -297,7 +313,7 @@ fn time_ops<B: burn::tensor::backend::Backend>(
             u([m, k])
         };
         let b = u([k, n]);
-        for kernel in crate::matmul::Kernel::ALL {
+        for &kernel in &kernels {
             crate::matmul::set_kernel(kernel);
             let us = per_call::<B>(device, reps.min(50), || {
                 let _ = crate::matmul::matmul(a.clone(), b.clone());
@@ -312,6 +328,23 @@ fn time_ops<B: burn::tensor::backend::Backend>(
                 2.0 * (m * k * n) as f64,
             );
         }
+    }
+    // The GRU backward pass's per-step product: three gates batched, `dgh_t[g] W_gᵀ`.
+    let (a, b) = (
+        Tensor::<B, 3>::random([3, 512, 512], Distribution::Uniform(-1.0, 1.0), device),
+        Tensor::<B, 3>::random([3, 512, 512], Distribution::Uniform(-1.0, 1.0), device),
+    );
+    for &kernel in &kernels {
+        crate::matmul::set_kernel(kernel);
+        let us = per_call::<B>(device, reps.min(50), || {
+            let _ = crate::matmul::matmul(a.clone(), b.clone());
+        })?;
+        line(
+            &format!("matmul/{}", kernel.name()),
+            "[3, 512, 512] x [3, 512, 512]".into(),
+            us,
+            2.0 * 3.0 * (512usize * 512 * 512) as f64,
+        );
     }
     crate::matmul::set_kernel(was);
     Ok(())

@@ -70,6 +70,32 @@ pub fn persistent() -> bool {
     PERSISTENT.get()
 }
 
+static TILE: Switch = Switch::new_off("FPMEM_GRU_TILE");
+
+/// Turns fpmem's own tile product (`fpmem::matmul::Kernel::Tile`: 64 × 64 output tiles, TF32
+/// tensor cores on CUDA) for the per-step products `h_{t−1} W_hh` and `dgh_t[g] W_gᵀ` on or
+/// off for the whole process. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
+/// (or `fused`), until a GPU measurement says it is faster than the process's
+/// [`crate::matmul::kernel`] (BENCHMARKS.md: cubek's kernels take 36–40 µs per step at the
+/// paper's `[512, 512] × [512, 1536]`, with 48 cubes on 132 multiprocessors).
+pub fn set_tile(enabled: bool) {
+    TILE.set(enabled);
+}
+
+/// Whether the per-step products use the tile kernel.
+pub fn tile() -> bool {
+    TILE.get()
+}
+
+/// The product kernel of the per-step products.
+fn step_kernel() -> crate::matmul::Kernel {
+    if tile() {
+        crate::matmul::Kernel::Tile
+    } else {
+        crate::matmul::kernel()
+    }
+}
+
 static PERSISTENT_LAUNCHES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// How many persistent kernels (forward or backward passes of one layer) this process has
@@ -381,7 +407,11 @@ mod imp {
             let (count, dim) = elementwise_dims(&client, n * h);
             let mut h_prev: Tensor<Self, 2> = wrap(h0.clone());
             for t in 0..l {
-                let gh: CubeTensor<R> = prim(crate::matmul::matmul(h_prev, w_hh.clone()));
+                let gh: CubeTensor<R> = prim(crate::matmul::matmul_with(
+                    super::step_kernel(),
+                    h_prev,
+                    w_hh.clone(),
+                ));
                 let h_next: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([n, h], &device));
                 gru_step_forward::launch::<F, R>(
                     &client,
@@ -474,7 +504,8 @@ mod imp {
                     n,
                     h,
                 );
-                m = prim(crate::matmul::matmul(
+                m = prim(crate::matmul::matmul_with(
+                    super::step_kernel(),
                     wrap::<Self, 3>(dgh_next),
                     w_g.clone(),
                 ));

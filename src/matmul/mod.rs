@@ -43,6 +43,9 @@ use burn::tensor::backend::Backend;
 
 use crate::cube::Switch;
 
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod tile_kernel;
+
 static TF32: Switch = Switch::new("FPMEM_TF32");
 
 /// TF32 tensor cores on (`true`, the default unless the environment has `FPMEM_TF32=off`) or
@@ -65,6 +68,10 @@ pub fn tf32() -> bool {
 pub enum Kernel {
     /// `Tensor::matmul`.
     Burn,
+    /// fpmem's own kernel (`tile_kernel.rs`): one cube per 64 × 64 output tile, TF32 tensor
+    /// cores on CUDA (f32 FMAs on runtimes without them), for the products that are too small
+    /// for cubek's 128 × 128 stages to fill the GPU (the GRU's per-step products).
+    Tile,
     /// cubek `SimpleCyclicCmma` (what `Tensor::matmul` runs without autotuning).
     SimpleCyclic,
     /// cubek `DoubleCyclicCmma`: double-buffered shared-memory stages.
@@ -83,8 +90,9 @@ pub enum Kernel {
 
 impl Kernel {
     /// Every kernel, in the order `fpmem bench ops` times them.
-    pub const ALL: [Kernel; 8] = [
+    pub const ALL: [Kernel; 9] = [
         Kernel::Burn,
+        Kernel::Tile,
         Kernel::SimpleCyclic,
         Kernel::DoubleCyclic,
         Kernel::DoubleTilewise,
@@ -98,6 +106,7 @@ impl Kernel {
     pub fn name(self) -> &'static str {
         match self {
             Kernel::Burn => "burn",
+            Kernel::Tile => "tile",
             Kernel::SimpleCyclic => "simple-cyclic",
             Kernel::DoubleCyclic => "double-cyclic",
             Kernel::DoubleTilewise => "double-tilewise",
@@ -146,13 +155,24 @@ pub fn available<B: Backend>() -> bool {
 
 /// `a·b` for `a: [..., M, K]`, `b: [..., K, P]` → `[..., M, P]` (batch dimensions equal; with
 /// broadcast batch dimensions it is `Tensor::matmul`). Full f32 on the raw CubeCL backends when
-/// [`tf32`] is off, else `Tensor::matmul`.
+/// [`tf32`] is off, else the process's [`kernel`] (`Tensor::matmul` by default).
 pub fn matmul<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>) -> Tensor<B, D> {
+    matmul_with(kernel(), a, b)
+}
+
+/// [`matmul`] with `kernel` in place of the process's [`kernel`] (with [`tf32`] off it is
+/// still the full-f32 product): for call sites whose shapes one kernel suits, such as the GRU's
+/// per-step products (`crate::memory::gru_fused`).
+pub fn matmul_with<B: Backend, const D: usize>(
+    kernel: Kernel,
+    a: Tensor<B, D>,
+    b: Tensor<B, D>,
+) -> Tensor<B, D> {
     let (da, db) = (a.dims(), b.dims());
-    let own = !tf32() || kernel() != Kernel::Burn;
+    let own = !tf32() || kernel != Kernel::Burn;
     if own && available::<B>() && da[..D - 2] == db[..D - 2] && da[D - 1] == db[D - 2] {
         #[cfg(any(feature = "cuda", feature = "wgpu"))]
-        let (a, b) = match imp::dispatch((a, b)) {
+        let (a, b) = match imp::dispatch((a, b), kernel) {
             Ok(c) => return c,
             Err(back) => back,
         };
@@ -187,14 +207,15 @@ mod imp {
 
     pub(super) fn dispatch<B: Backend, const D: usize>(
         inputs: Inputs<B, D>,
+        kernel: super::Kernel,
     ) -> Result<Tensor<B, D>, Inputs<B, D>> {
         #[cfg(feature = "cuda")]
-        let inputs = match try_on::<B, CudaRaw, D>(inputs) {
+        let inputs = match try_on::<B, CudaRaw, D>(inputs, kernel) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
         #[cfg(feature = "wgpu")]
-        let inputs = match try_on::<B, WgpuRaw, D>(inputs) {
+        let inputs = match try_on::<B, WgpuRaw, D>(inputs, kernel) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
@@ -204,21 +225,27 @@ mod imp {
     /// The product when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Precise, const D: usize>(
         inputs: Inputs<B, D>,
+        kernel: super::Kernel,
     ) -> Result<Tensor<B, D>, Inputs<B, D>> {
         let inputs = match run_as::<_, Inputs<Raw, D>, _, Tensor<Raw, D>>(inputs, |(a, b)| {
-            wrap(Raw::precise(prim(a), prim(b)))
+            wrap(Raw::precise(prim(a), prim(b), kernel))
         }) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
         run_as::<_, Inputs<Autodiff<Raw>, D>, _, Tensor<Autodiff<Raw>, D>>(inputs, |(a, b)| {
-            wrap(autodiff_op::<Raw>(prim(a), prim(b)))
+            wrap(autodiff_op::<Raw>(prim(a), prim(b), kernel))
         })
     }
 
     trait Precise: Backend {
-        /// `a·b` in f32 (no tensor cores); batch dimensions equal.
-        fn precise(a: FloatTensor<Self>, b: FloatTensor<Self>) -> FloatTensor<Self>;
+        /// `a·b` with `kernel` (in f32, no tensor cores, while TF32 is off); batch dimensions
+        /// equal.
+        fn precise(
+            a: FloatTensor<Self>,
+            b: FloatTensor<Self>,
+            kernel: super::Kernel,
+        ) -> FloatTensor<Self>;
         /// The tensor with its last two dimensions swapped (a view).
         fn transpose(t: FloatTensor<Self>) -> FloatTensor<Self>;
     }
@@ -226,7 +253,7 @@ mod imp {
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Precise
         for CubeBackend<R, F, I, BT>
     {
-        fn precise(a: CubeTensor<R>, b: CubeTensor<R>) -> CubeTensor<R> {
+        fn precise(a: CubeTensor<R>, b: CubeTensor<R>, kernel: super::Kernel) -> CubeTensor<R> {
             let dtype = a.dtype;
             let out = init_matmul_output(&a, &b, dtype);
             let mut dtypes = MatmulElems::from_globals(&MatmulGlobalElems {
@@ -235,11 +262,17 @@ mod imp {
                 out: dtype.into(),
             });
             let client = out.client.clone();
-            let strategy = match (super::tf32(), super::kernel()) {
+            let strategy = match (super::tf32(), kernel) {
                 (false, _) | (true, super::Kernel::Unit) => {
                     Strategy::SimpleUnit(Default::default())
                 }
                 (true, super::Kernel::Burn) => Strategy::Auto,
+                (true, super::Kernel::Tile) => {
+                    if tile_product::<R, F>(&a, &b, &out) {
+                        return out;
+                    }
+                    Strategy::Auto
+                }
                 (true, super::Kernel::SimpleCyclic) => {
                     Strategy::SimpleCyclicCmma(Default::default())
                 }
@@ -279,8 +312,66 @@ mod imp {
         }
     }
 
+    /// Launches `tile_kernel::tile_matmul` for `out = a·b` (f32 operands; batch dimensions
+    /// equal). `false` (nothing launched) where the grid would exceed CUDA's limits or the
+    /// element type is not f32.
+    fn tile_product<R: CubeRuntime, F: FloatElement>(
+        a: &CubeTensor<R>,
+        b: &CubeTensor<R>,
+        out: &CubeTensor<R>,
+    ) -> bool {
+        use super::tile_kernel::{BM, BN, UNITS, tile_matmul};
+        use cubecl::ir::features::MmaConfig;
+        use cubecl::ir::{ElemType, FloatKind};
+        use cubecl::{CubeCount, CubeDim, tf32};
+        let shape = out.meta.shape().clone();
+        let d = shape.num_dims();
+        let (m, n) = (shape[d - 2], shape[d - 1]);
+        let batch: usize = (0..d - 2).map(|i| shape[i]).product();
+        let f32_only = [a.dtype, b.dtype, out.dtype]
+            .iter()
+            .all(|t| *t == burn::tensor::DType::F32);
+        if !f32_only || batch > 65_535 || m.div_ceil(BM) > 65_535 || m == 0 || n == 0 {
+            return false;
+        }
+        let a_k_fast = a.meta.strides()[d - 1] == 1;
+        let b_n_fast = b.meta.strides()[d - 1] == 1;
+        let client = out.client.clone();
+        let mma = client.features().matmul.cmma.contains(&MmaConfig {
+            a_type: ElemType::Float(FloatKind::TF32).into(),
+            b_type: ElemType::Float(FloatKind::TF32).into(),
+            cd_type: ElemType::Float(FloatKind::F32).into(),
+            m: 16,
+            k: 8,
+            n: 16,
+        });
+        let count = CubeCount::Static(n.div_ceil(BN) as u32, m.div_ceil(BM) as u32, batch as u32);
+        let dim = CubeDim::new_2d(32, (UNITS / 32) as u32);
+        let (a, b, c) = (
+            a.clone().into_tensor_arg(),
+            b.clone().into_tensor_arg(),
+            out.clone().into_tensor_arg(),
+        );
+        // SAFETY: every global read and write of the kernel is guarded by the matrices' row and
+        // column bounds; shared-memory indices are in range by construction (`tile_kernel.rs`).
+        unsafe {
+            if mma {
+                tile_matmul::launch_unchecked::<F, tf32, R>(
+                    &client, count, dim, a, b, c, true, a_k_fast, b_n_fast,
+                );
+            } else {
+                tile_matmul::launch_unchecked::<F, F, R>(
+                    &client, count, dim, a, b, c, false, a_k_fast, b_n_fast,
+                );
+            }
+        }
+        true
+    }
+
     #[derive(Debug)]
-    struct PreciseBackward;
+    struct PreciseBackward {
+        kernel: super::Kernel,
+    }
 
     impl<B: Precise> Backward<B, 2> for PreciseBackward {
         type State = (FloatTensor<B>, FloatTensor<B>);
@@ -295,10 +386,13 @@ mod imp {
             let dc = grads.consume::<B>(&ops.node);
             let (a, b) = ops.state;
             if let Some(node) = n_a {
-                grads.register::<B>(node.id, B::precise(dc.clone(), B::transpose(b)));
+                grads.register::<B>(
+                    node.id,
+                    B::precise(dc.clone(), B::transpose(b), self.kernel),
+                );
             }
             if let Some(node) = n_b {
-                grads.register::<B>(node.id, B::precise(B::transpose(a), dc));
+                grads.register::<B>(node.id, B::precise(B::transpose(a), dc, self.kernel));
             }
         }
     }
@@ -306,27 +400,35 @@ mod imp {
     fn autodiff_op<B: Precise>(
         a: FloatTensor<Autodiff<B>>,
         b: FloatTensor<Autodiff<B>>,
+        kernel: super::Kernel,
     ) -> FloatTensor<Autodiff<B>> {
         let nodes = [a.node.clone(), b.node.clone()];
-        match PreciseBackward
+        match (PreciseBackward { kernel })
             .prepare::<NoCheckpointing>(nodes)
             .compute_bound()
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let c = B::precise(a.primitive.clone(), b.primitive.clone());
+                let c = B::precise(a.primitive.clone(), b.primitive.clone(), kernel);
                 prep.finish((a.primitive, b.primitive), c)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::precise(a.primitive, b.primitive)),
+            OpsKind::UnTracked(prep) => prep.finish(B::precise(a.primitive, b.primitive, kernel)),
         }
     }
 }
 
-/// The full-f32 product against `Tensor::matmul` and against the same product in f64 on the
-/// host, on backend `B` (part of `fpmem selftest`, name `precise-matmul`): for `[3, 17, 33] ×
-/// [3, 33, 9]` (row-padded on CUDA) and a transposed right operand, the outputs' and both
-/// gradients' largest difference to the f64 product (÷ max(1, max |reference|)), once with TF32
-/// allowed and once without. Empty when `B` has no full-f32 path.
+/// Largest difference [`check_precise`] accepts for [`Kernel::Tile`] with TF32 on: each operand
+/// rounded to TF32 (2⁻¹¹ relative) gives ≈ 1e-3 on a product of unit-normal matrices.
+pub const TILE_TF32_TOL: f32 = 5e-3;
+
+/// The product kernels against the same product in f64 on the host, on backend `B` (part of
+/// `fpmem selftest`, name `precise-matmul`): for `[3, 17, 33] × [3, 33, 9]` (one partial tile)
+/// and `[2, 70, 100] × [2, 100, 130]` (partial tiles in every direction, several K steps), each
+/// with a dense and a transposed right operand, the outputs' and both gradients' largest
+/// difference to the f64 product (÷ max(1, max |reference|)) in three modes: `tf32` (Burn's
+/// product, reported, not judged), `f32` (TF32 off: judged at `tol`) and `tile`
+/// ([`Kernel::Tile`] with TF32 on: judged at [`TILE_TF32_TOL`]; on runtimes without tensor
+/// cores it computes in f32). Empty when `B` has no full-f32 path.
 ///
 /// # Errors
 /// None today; `Result` for symmetry with the other conformance checks.
@@ -339,8 +441,7 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
     if !available::<B>() {
         return Ok(Vec::new());
     }
-    let was = tf32();
-    let (bt, m, k, p) = (3usize, 17usize, 33usize, 9usize);
+    let (was_tf32, was_kernel) = (tf32(), kernel());
     let host = |t: &Tensor<B, 3>| -> Vec<f64> {
         t.clone()
             .into_data()
@@ -351,97 +452,108 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
             .map(f64::from)
             .collect()
     };
-    // c[i, r, s] = Σ_j a[i, r, j]·b[i, j, s] in f64 (a: [bt, m, k], b: [bt, k, p]).
-    let product = |a: &[f64], b: &[f64], (m, k, p): (usize, usize, usize)| {
-        let mut c = vec![0.0f64; bt * m * p];
-        for i in 0..bt {
-            for r in 0..m {
-                for s in 0..p {
-                    c[(i * m + r) * p + s] = (0..k)
-                        .map(|j| a[(i * m + r) * k + j] * b[(i * k + j) * p + s])
-                        .sum();
-                }
-            }
-        }
-        c
-    };
-    let to_tensor = |v: Vec<f64>, dims: [usize; 3]| {
-        Tensor::<B::InnerBackend, 3>::from_data(
-            TensorData::new(v.into_iter().map(|x| x as f32).collect::<Vec<_>>(), dims),
-            device,
-        )
-    };
-    let transpose = |v: &[f64], (r, c): (usize, usize)| {
-        let mut t = vec![0.0; v.len()];
-        for i in 0..bt {
-            for a in 0..r {
-                for b in 0..c {
-                    t[(i * c + b) * r + a] = v[(i * r + a) * c + b];
-                }
-            }
-        }
-        t
-    };
-    let a = Tensor::<B, 3>::random([bt, m, k], Distribution::Normal(0.0, 1.0), device);
-    let b_t = Tensor::<B, 3>::random([bt, p, k], Distribution::Normal(0.0, 1.0), device);
-    let dc = Tensor::<B, 3>::random([bt, m, p], Distribution::Normal(0.0, 1.0), device);
-    let (ha, hbt, hdc) = (host(&a), host(&b_t), host(&dc));
-    let hb = transpose(&hbt, (p, k));
-    // References: c = a·b, da = dc·bᵀ, db = aᵀ·dc.
-    let c_ref = to_tensor(product(&ha, &hb, (m, k, p)), [bt, m, p]);
-    let da_ref = to_tensor(product(&hdc, &hbt, (m, p, k)), [bt, m, k]);
-    let db_ref = to_tensor(
-        product(&transpose(&ha, (m, k)), &hdc, (k, m, p)),
-        [bt, k, p],
-    );
-    let b_dense = to_tensor(hb.clone(), [bt, k, p]);
     let mut out = Vec::new();
-    for (name, transposed) in [("dense", false), ("transposed-rhs", true)] {
-        for allow_tf32 in [true, false] {
-            set_tf32(allow_tf32);
-            let ai = a.clone().detach().require_grad();
-            let bi = if transposed {
-                b_t.clone().detach().require_grad()
-            } else {
-                Tensor::<B, 3>::from_inner(b_dense.clone()).require_grad()
-            };
-            let rhs = if transposed {
-                bi.clone().swap_dims(1, 2)
-            } else {
-                bi.clone()
-            };
-            let c = matmul(ai.clone(), rhs);
-            let g = (c.clone() * dc.clone()).sum().backward();
-            let da = ai.grad(&g);
-            let db = bi
-                .grad(&g)
-                .map(|t| if transposed { t.swap_dims(1, 2) } else { t });
-            let worst_grad = match (da, db) {
-                (Some(da), Some(db)) => {
-                    max_rel_diff(da, da_ref.clone()).max(max_rel_diff(db, db_ref.clone()))
+    for (bt, m, k, p) in [(3usize, 17usize, 33usize, 9usize), (2, 70, 100, 130)] {
+        // c[i, r, s] = Σ_j a[i, r, j]·b[i, j, s] in f64 (a: [bt, m, k], b: [bt, k, p]).
+        let product = |a: &[f64], b: &[f64], (m, k, p): (usize, usize, usize)| {
+            let mut c = vec![0.0f64; bt * m * p];
+            for i in 0..bt {
+                for r in 0..m {
+                    for s in 0..p {
+                        c[(i * m + r) * p + s] = (0..k)
+                            .map(|j| a[(i * m + r) * k + j] * b[(i * k + j) * p + s])
+                            .sum();
+                    }
                 }
-                _ => f32::INFINITY,
-            };
-            let mode = if allow_tf32 { "tf32" } else { "f32" };
-            let group = format!("precise-matmul/{name}/{mode}");
-            // With TF32 allowed the differences are reported, not judged (∞ tolerance).
-            let tol = if allow_tf32 { f32::INFINITY } else { tol };
-            out.push(CheckReport::diff(
-                "vs_f64/outputs",
-                &group,
-                max_rel_diff(c.inner(), c_ref.clone()),
-                tol,
-                "a·b against the host's f64 product".into(),
-            ));
-            out.push(CheckReport::diff(
-                "vs_f64/gradients",
-                &group,
-                worst_grad,
-                tol,
-                "dc·bᵀ and aᵀ·dc against f64".into(),
-            ));
+            }
+            c
+        };
+        let to_tensor = |v: Vec<f64>, dims: [usize; 3]| {
+            Tensor::<B::InnerBackend, 3>::from_data(
+                TensorData::new(v.into_iter().map(|x| x as f32).collect::<Vec<_>>(), dims),
+                device,
+            )
+        };
+        let transpose = |v: &[f64], (r, c): (usize, usize)| {
+            let mut t = vec![0.0; v.len()];
+            for i in 0..bt {
+                for a in 0..r {
+                    for b in 0..c {
+                        t[(i * c + b) * r + a] = v[(i * r + a) * c + b];
+                    }
+                }
+            }
+            t
+        };
+        let a = Tensor::<B, 3>::random([bt, m, k], Distribution::Normal(0.0, 1.0), device);
+        let b_t = Tensor::<B, 3>::random([bt, p, k], Distribution::Normal(0.0, 1.0), device);
+        let dc = Tensor::<B, 3>::random([bt, m, p], Distribution::Normal(0.0, 1.0), device);
+        let (ha, hbt, hdc) = (host(&a), host(&b_t), host(&dc));
+        let hb = transpose(&hbt, (p, k));
+        // References: c = a·b, da = dc·bᵀ, db = aᵀ·dc.
+        let c_ref = to_tensor(product(&ha, &hb, (m, k, p)), [bt, m, p]);
+        let da_ref = to_tensor(product(&hdc, &hbt, (m, p, k)), [bt, m, k]);
+        let db_ref = to_tensor(
+            product(&transpose(&ha, (m, k)), &hdc, (k, m, p)),
+            [bt, k, p],
+        );
+        let b_dense = to_tensor(hb.clone(), [bt, k, p]);
+        for (name, transposed) in [("dense", false), ("transposed-rhs", true)] {
+            for mode in ["tf32", "f32", "tile"] {
+                set_tf32(mode != "f32");
+                set_kernel(if mode == "tile" {
+                    Kernel::Tile
+                } else {
+                    Kernel::Burn
+                });
+                let ai = a.clone().detach().require_grad();
+                let bi = if transposed {
+                    b_t.clone().detach().require_grad()
+                } else {
+                    Tensor::<B, 3>::from_inner(b_dense.clone()).require_grad()
+                };
+                let rhs = if transposed {
+                    bi.clone().swap_dims(1, 2)
+                } else {
+                    bi.clone()
+                };
+                let c = matmul(ai.clone(), rhs);
+                let g = (c.clone() * dc.clone()).sum().backward();
+                let da = ai.grad(&g);
+                let db = bi
+                    .grad(&g)
+                    .map(|t| if transposed { t.swap_dims(1, 2) } else { t });
+                let worst_grad = match (da, db) {
+                    (Some(da), Some(db)) => {
+                        max_rel_diff(da, da_ref.clone()).max(max_rel_diff(db, db_ref.clone()))
+                    }
+                    _ => f32::INFINITY,
+                };
+                let group = format!("precise-matmul/{bt}x{m}x{k}x{p}/{name}/{mode}");
+                // With Burn's TF32 product the differences are reported, not judged.
+                let tol = match mode {
+                    "tf32" => f32::INFINITY,
+                    "tile" => TILE_TF32_TOL.max(tol),
+                    _ => tol,
+                };
+                out.push(CheckReport::diff(
+                    "vs_f64/outputs",
+                    &group,
+                    max_rel_diff(c.inner(), c_ref.clone()),
+                    tol,
+                    "a·b against the host's f64 product".into(),
+                ));
+                out.push(CheckReport::diff(
+                    "vs_f64/gradients",
+                    &group,
+                    worst_grad,
+                    tol,
+                    "dc·bᵀ and aᵀ·dc against f64".into(),
+                ));
+            }
         }
     }
-    set_tf32(was);
+    set_tf32(was_tf32);
+    set_kernel(was_kernel);
     Ok(out)
 }
