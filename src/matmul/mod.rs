@@ -21,6 +21,11 @@
 //! compute the same rows in both modes). On every other backend — ndarray, the fusion backends,
 //! or operands whose batch dimensions differ (broadcast) — [`matmul`] is `Tensor::matmul`.
 //!
+//! Which kernel runs a product while TF32 is on is [`Kernel`]: Burn's own choice by default,
+//! one of cubek's named kernels, or fpmem's own [`Kernel::Tile`] (`tile_kernel.rs`), chosen for
+//! the whole process (`FPMEM_MATMUL`, [`set_kernel`]) or per call site ([`matmul_with`]; the
+//! GRU's per-step products take the tile with `FPMEM_GRU_TILE=on`).
+//!
 //! Decision: TF32 stays the default (speed; §14 of `algorithms.md` counts on tensor cores) and
 //! `fpmem selftest` switches it off for the conformance checks, which compare functions, not
 //! roundings; the TF32 differences are reported beside them.

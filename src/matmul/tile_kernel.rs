@@ -23,6 +23,9 @@
 //!
 //! Shapes: `a: [.., M, K]`, `b: [.., K, N]`, `c: [.., M, N]` (equal batch dimensions).
 
+// `#[cube]` code has no `usize::div_ceil`; the K loops count their steps by hand.
+#![allow(clippy::manual_div_ceil)]
+
 use cubecl::prelude::*;
 
 /// Output tile rows and columns, and the K step.
