@@ -187,6 +187,9 @@ pub fn matmul_with<B: Backend, const D: usize>(
 }
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
+pub(crate) use imp::tf32_fragments;
+
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
@@ -317,6 +320,23 @@ mod imp {
         }
     }
 
+    /// Whether the runtime of `client` has TF32 `m16n16k8` tensor-core fragments (the tile
+    /// kernels' `mma` path; CUDA on Ampere and later).
+    pub(crate) fn tf32_fragments<R: CubeRuntime>(
+        client: &cubecl::client::ComputeClient<R>,
+    ) -> bool {
+        use cubecl::ir::features::MmaConfig;
+        use cubecl::ir::{ElemType, FloatKind};
+        client.features().matmul.cmma.contains(&MmaConfig {
+            a_type: ElemType::Float(FloatKind::TF32).into(),
+            b_type: ElemType::Float(FloatKind::TF32).into(),
+            cd_type: ElemType::Float(FloatKind::F32).into(),
+            m: 16,
+            k: 8,
+            n: 16,
+        })
+    }
+
     /// Launches `tile_kernel::tile_matmul` for `out = a·b` (f32 operands; batch dimensions
     /// equal). `false` (nothing launched) where the grid would exceed CUDA's limits or the
     /// element type is not f32.
@@ -326,8 +346,6 @@ mod imp {
         out: &CubeTensor<R>,
     ) -> bool {
         use super::tile_kernel::{BM, BN, UNITS, tile_matmul};
-        use cubecl::ir::features::MmaConfig;
-        use cubecl::ir::{ElemType, FloatKind};
         use cubecl::{CubeCount, CubeDim, tf32};
         let shape = out.meta.shape().clone();
         let d = shape.num_dims();
@@ -342,14 +360,7 @@ mod imp {
         let a_k_fast = a.meta.strides()[d - 1] == 1;
         let b_n_fast = b.meta.strides()[d - 1] == 1;
         let client = out.client.clone();
-        let mma = client.features().matmul.cmma.contains(&MmaConfig {
-            a_type: ElemType::Float(FloatKind::TF32).into(),
-            b_type: ElemType::Float(FloatKind::TF32).into(),
-            cd_type: ElemType::Float(FloatKind::F32).into(),
-            m: 16,
-            k: 8,
-            n: 16,
-        });
+        let mma = tf32_fragments(&client);
         let count = CubeCount::Static(n.div_ceil(BN) as u32, m.div_ceil(BM) as u32, batch as u32);
         let dim = CubeDim::new_2d(32, (UNITS / 32) as u32);
         let (a, b, c) = (

@@ -72,9 +72,12 @@ pub fn persistent() -> bool {
 
 static TILE: Switch = Switch::new_off("FPMEM_GRU_TILE");
 
-/// Turns fpmem's own tile product (`fpmem::matmul::Kernel::Tile`: 64 × 64 output tiles, TF32
-/// tensor cores on CUDA) for the per-step products `h_{t−1} W_hh` and `dgh_t[g] W_gᵀ` on or
-/// off for the whole process. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
+/// Turns fpmem's own tile kernels for the per-step products on or off for the whole process:
+/// in the forward pass each step is **one launch**, the product `h_{t−1} W_hh` and the gate
+/// math together (`gru_tile_kernel.rs`: 64 rows × 16 hidden units × 3 gates per cube, TF32
+/// tensor cores on CUDA), and in the backward pass `dgh_t[g] W_gᵀ` runs as
+/// `fpmem::matmul::Kernel::Tile` (64 × 64 output tiles). Only while TF32 is allowed
+/// ([`crate::matmul::tf32`]); with it off the products stay full f32. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
 /// (or `fused`), until a GPU measurement says it is faster than the process's
 /// [`crate::matmul::kernel`] (BENCHMARKS.md: cubek's kernels take 36–40 µs per step at the
 /// paper's `[512, 512] × [512, 1536]`, with 48 cubes on 132 multiprocessors).
@@ -401,6 +404,69 @@ mod imp {
                         plan.kc,
                         plan.fence,
                     );
+                }
+                return (out, saved);
+            }
+            if super::tile() && crate::matmul::tf32() && gi.dtype == burn::tensor::DType::F32 {
+                // One launch per step: the product and the gate math (`gru_tile_kernel.rs`).
+                use super::super::gru_tile_kernel::{ROWS, UNITS, UNITS_J, gru_tile_forward};
+                let count = cubecl::CubeCount::Static(
+                    h.div_ceil(UNITS_J) as u32,
+                    n.div_ceil(ROWS) as u32,
+                    1,
+                );
+                let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
+                let mma = crate::matmul::tf32_fragments(&client);
+                let w: CubeTensor<R> = prim(w_hh);
+                for t in 0..l {
+                    let args = || {
+                        (
+                            gi.clone().into_tensor_arg(),
+                            w.clone().into_tensor_arg(),
+                            b_hh.clone().into_tensor_arg(),
+                            h0.clone().into_tensor_arg(),
+                            out.clone().into_tensor_arg(),
+                            saved.clone().into_tensor_arg(),
+                        )
+                    };
+                    let (a0, a1, a2, a3, a4, a5) = args();
+                    // SAFETY: every global access of the kernel is guarded by the batch and
+                    // hidden bounds; shared-memory indices are in range by construction.
+                    unsafe {
+                        if mma {
+                            gru_tile_forward::launch_unchecked::<F, cubecl::tf32, R>(
+                                &client,
+                                count.clone(),
+                                dim,
+                                a0,
+                                a1,
+                                a2,
+                                a3,
+                                a4,
+                                a5,
+                                t,
+                                n,
+                                h,
+                                true,
+                            );
+                        } else {
+                            gru_tile_forward::launch_unchecked::<F, F, R>(
+                                &client,
+                                count.clone(),
+                                dim,
+                                a0,
+                                a1,
+                                a2,
+                                a3,
+                                a4,
+                                a5,
+                                t,
+                                n,
+                                h,
+                                false,
+                            );
+                        }
+                    }
                 }
                 return (out, saved);
             }

@@ -39,6 +39,8 @@ pub mod gru_fused;
 mod gru_kernel;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_persistent;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod gru_tile_kernel;
 pub mod identity;
 pub mod s4d;
 pub mod transformer;
