@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# fpmem's tile product (`fpmem::matmul::Kernel::Tile`, src/matmul/tile_kernel.rs) on a GPU, in
+# fpmem's tile kernels on a GPU (`fpmem::matmul::Kernel::Tile`, src/matmul/tile_kernel.rs, and
+# with `FPMEM_GRU_TILE=on` the one-launch GRU forward step of src/memory/gru_tile_kernel.rs), in
 # one call: correctness first (`selftest` precise-matmul, where the tile with TF32 is judged
 # at TILE_TF32_TOL; the fused GRU with the tile and TF32 against the generic GRU), `bench ops`
 # for Burn's product and the tile, then learning steps with `FPMEM_GRU_TILE` off and on (and
 # `FPMEM_MATMUL=tile` for every product), every method at the default, and our PyTorch
 # reference last (the side-by-side table). Steps start only while the call has time left
 # ($BUDGET seconds, default 420). Writes $OUT/bench_update.jsonl (markers say which setting),
-# selftest_*.txt, ops.jsonl, torch_update.jsonl.
+# selftest_*.txt, ops.jsonl, criterion*.txt, torch_memory.jsonl, torch_update.jsonl.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-420}" ]; }
 b() {
@@ -28,6 +29,17 @@ mark "default"
 b 40 --agent fb-gru --window 32
 mark "FPMEM_GRU_TILE=on"
 BENV=FPMEM_GRU_TILE=on b 40 --agent fb-gru --window 32 --phases
+# The criterion GRU ([512, 64, 512], 2 layers, forward + backward) with the tile off and on, and
+# cuDNN's nn.GRU at the same shape (the issue's 1.5× criterion), if $BIN has `memory-bench`.
+if [ -x "$BIN/memory-bench" ] && left; then
+  log "criterion GRU, tile off / on"
+  FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=2 timeout 60 "$BIN/memory-bench" \
+      --bench --noplot cuda > "$OUT/criterion.txt" 2>&1
+  FPMEM_GRU_TILE=on FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=2 timeout 60 \
+      "$BIN/memory-bench" --bench --noplot cuda > "$OUT/criterion_tile.txt" 2>&1
+  timeout 40 python3 benches/torch_reference/memory.py --models gru > "$OUT/torch_memory.jsonl" \
+      2> "$OUT/torch_memory.err"
+fi
 BENV=FPMEM_GRU_TILE=on b 40 --agent fb-gru --window 64
 BENV=FPMEM_GRU_TILE=on b 40 --agent td3-gru --window 32
 mark "FPMEM_MATMUL=tile"
