@@ -28,6 +28,8 @@
 
 use cubecl::prelude::*;
 
+use crate::cube::fragment;
+
 /// Output tile rows and columns, and the K step.
 pub(crate) const BM: usize = 64;
 /// Output tile columns.
@@ -182,39 +184,6 @@ fn stage<F: Float, S: Float>(
         let (kk, cc) = b_coords(i * UNITS + u, b_n_fast);
         smem[B_AT + kk * SB + cc] = F::cast_from(S::cast_from(rb[i]));
     }
-}
-
-/// A `16 × 8` (A) or `8 × 16` (B) TF32 fragment loaded from `smem[start ..]` at row stride
-/// `stride`.
-#[cube]
-fn fragment<F: Float, S: Float>(
-    smem: &SharedMemory<F>,
-    start: usize,
-    #[comptime] ident: cmma::MatrixIdent,
-    #[comptime] stride: usize,
-) -> cmma::Matrix<S> {
-    let rows = comptime!(if ident == cmma::MatrixIdent::A {
-        16usize
-    } else {
-        8usize
-    });
-    let cols = comptime!(if ident == cmma::MatrixIdent::A {
-        8usize
-    } else {
-        16usize
-    });
-    let mat = unsafe {
-        cmma::Matrix::<S>::uninitialized(
-            ident,
-            16usize,
-            16usize,
-            8usize,
-            cmma::MatrixLayout::RowMajor,
-        )
-    };
-    let end = start + comptime!((rows - 1) * stride + cols);
-    cmma::load(&mat, &smem.slice(start, end), comptime!(stride as u32));
-    mat
 }
 
 /// The K loop with TF32 tensor cores; leaves the 64 × 64 tile in `smem[.. BM · SC]`.

@@ -21,6 +21,7 @@
 use cubecl::prelude::*;
 
 use super::gru_kernel::{previous_hidden, unit_forward};
+use crate::cube::fragment;
 
 /// Batch rows per cube.
 pub(super) const ROWS: usize = 64;
@@ -99,38 +100,6 @@ fn stage<F: Float, S: Float>(ra: &Array<F>, rb: &Array<F>, smem: &mut SharedMemo
         let e = i * UNITS + u;
         smem[B_AT + e / COLS * SB + e % COLS] = F::cast_from(S::cast_from(rb[i]));
     }
-}
-
-/// A `16 × 8` (A) or `8 × 16` (B) fragment from `smem[start ..]` at row stride `stride`.
-#[cube]
-fn fragment<F: Float, S: Float>(
-    smem: &SharedMemory<F>,
-    start: usize,
-    #[comptime] ident: cmma::MatrixIdent,
-    #[comptime] stride: usize,
-) -> cmma::Matrix<S> {
-    let rows = comptime!(if ident == cmma::MatrixIdent::A {
-        16usize
-    } else {
-        8usize
-    });
-    let cols = comptime!(if ident == cmma::MatrixIdent::A {
-        8usize
-    } else {
-        16usize
-    });
-    let mat = unsafe {
-        cmma::Matrix::<S>::uninitialized(
-            ident,
-            16usize,
-            16usize,
-            8usize,
-            cmma::MatrixLayout::RowMajor,
-        )
-    };
-    let end = start + comptime!((rows - 1) * stride + cols);
-    cmma::load(&mat, &smem.slice(start, end), comptime!(stride as u32));
-    mat
 }
 
 /// The product tile with tensor cores, left in `smem[.. ROWS · SC]`.
