@@ -91,6 +91,7 @@ pub fn tile() -> bool {
 }
 
 /// The product kernel of the per-step products.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
 fn step_kernel() -> crate::matmul::Kernel {
     if tile() {
         crate::matmul::Kernel::Tile
