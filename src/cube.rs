@@ -142,6 +142,22 @@ pub(crate) fn fragment<F: cubecl::prelude::Float, S: cubecl::prelude::Float>(
     mat
 }
 
+/// A `16 × 16` f32-type accumulator of a `m16n16k8` product, filled with zeros (the tile
+/// kernels' accumulators).
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+#[cubecl::cube]
+pub(crate) fn zero_accumulator<F: cubecl::prelude::Float>() -> cubecl::prelude::cmma::Matrix<F> {
+    use cubecl::prelude::*;
+    cmma::Matrix::<F>::from_value(
+        cmma::MatrixIdent::Accumulator,
+        16usize,
+        16usize,
+        8usize,
+        cmma::MatrixLayout::Undefined,
+        F::new(0.0),
+    )
+}
+
 /// Cube count and cube size of an element-wise launch over `n` threads.
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) fn elementwise_dims<R: burn_cubecl::CubeRuntime>(

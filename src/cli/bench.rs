@@ -238,6 +238,19 @@ fn time_ops<B: burn::tensor::backend::Backend>(
 ) -> crate::Result<()> {
     type Ad<B> = Autodiff<B>;
     let reps = args.reps;
+    // Kernel names first, so that a wrong one fails before minutes of timings.
+    let mut kernels = Vec::new();
+    for name in &args.kernels {
+        kernels.push(crate::matmul::Kernel::from_name(name).ok_or_else(|| {
+            crate::Error::InvalidConfig(format!(
+                "unknown product kernel `{name}`; kernels: {}",
+                crate::matmul::Kernel::ALL.map(|k| k.name()).join(", ")
+            ))
+        })?);
+    }
+    if kernels.is_empty() {
+        kernels = crate::matmul::Kernel::ALL.to_vec();
+    }
     let u =
         |shape: [usize; 2]| Tensor::<B, 2>::random(shape, Distribution::Uniform(-1.0, 1.0), device);
     let line = |op: &str, shape: String, us: f64, flops: f64| {
@@ -288,18 +301,6 @@ fn time_ops<B: burn::tensor::backend::Backend>(
     // without them every line is `Tensor::matmul`). `ᵀ`: the left operand is a transposed view,
     // as in a weight gradient.
     let was = crate::matmul::kernel();
-    let mut kernels = Vec::new();
-    for name in &args.kernels {
-        kernels.push(crate::matmul::Kernel::from_name(name).ok_or_else(|| {
-            crate::Error::InvalidConfig(format!(
-                "unknown product kernel `{name}`; kernels: {}",
-                crate::matmul::Kernel::ALL.map(|k| k.name()).join(", ")
-            ))
-        })?);
-    }
-    if kernels.is_empty() {
-        kernels = crate::matmul::Kernel::ALL.to_vec();
-    }
     for (m, k, n, transposed) in [
         (16384usize, 512usize, 1536usize, false),
         (16384, 1536, 512, false),
@@ -313,40 +314,62 @@ fn time_ops<B: burn::tensor::backend::Backend>(
             u([m, k])
         };
         let b = u([k, n]);
-        for &kernel in &kernels {
-            crate::matmul::set_kernel(kernel);
-            let us = per_call::<B>(device, reps.min(50), || {
-                let _ = crate::matmul::matmul(a.clone(), b.clone());
-            })?;
-            line(
-                &format!("matmul/{}", kernel.name()),
-                format!(
-                    "[{m}, {k}]{} x [{k}, {n}]",
-                    if transposed { "ᵀ" } else { "" }
-                ),
-                us,
-                2.0 * (m * k * n) as f64,
-            );
-        }
+        let shape = format!(
+            "[{m}, {k}]{} x [{k}, {n}]",
+            if transposed { "ᵀ" } else { "" }
+        );
+        time_kernels(
+            device,
+            reps,
+            &line,
+            &kernels,
+            a,
+            b,
+            &shape,
+            2.0 * (m * k * n) as f64,
+        )?;
     }
     // The GRU backward pass's per-step product: three gates batched, `dgh_t[g] W_gᵀ`.
-    let (a, b) = (
-        Tensor::<B, 3>::random([3, 512, 512], Distribution::Uniform(-1.0, 1.0), device),
-        Tensor::<B, 3>::random([3, 512, 512], Distribution::Uniform(-1.0, 1.0), device),
-    );
-    for &kernel in &kernels {
+    let r3 = || Tensor::<B, 3>::random([3, 512, 512], Distribution::Uniform(-1.0, 1.0), device);
+    time_kernels(
+        device,
+        reps,
+        &line,
+        &kernels,
+        r3(),
+        r3(),
+        "[3, 512, 512] x [3, 512, 512]",
+        2.0 * 3.0 * (512usize * 512 * 512) as f64,
+    )?;
+    crate::matmul::set_kernel(was);
+    Ok(())
+}
+
+/// `a·b` with each of `kernels` (`fpmem::matmul`), one `line` each (the `matmul/<kernel>` rows
+/// of `fpmem bench ops`).
+#[allow(clippy::too_many_arguments)]
+fn time_kernels<B: burn::tensor::backend::Backend, const D: usize>(
+    device: &B::Device,
+    reps: usize,
+    line: &dyn Fn(&str, String, f64, f64),
+    kernels: &[crate::matmul::Kernel],
+    a: Tensor<B, D>,
+    b: Tensor<B, D>,
+    shape: &str,
+    flops: f64,
+) -> crate::Result<()> {
+    for &kernel in kernels {
         crate::matmul::set_kernel(kernel);
         let us = per_call::<B>(device, reps.min(50), || {
             let _ = crate::matmul::matmul(a.clone(), b.clone());
         })?;
         line(
             &format!("matmul/{}", kernel.name()),
-            "[3, 512, 512] x [3, 512, 512]".into(),
+            shape.into(),
             us,
-            2.0 * 3.0 * (512usize * 512 * 512) as f64,
+            flops,
         );
     }
-    crate::matmul::set_kernel(was);
     Ok(())
 }
 

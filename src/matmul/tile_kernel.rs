@@ -28,7 +28,7 @@
 
 use cubecl::prelude::*;
 
-use crate::cube::fragment;
+use crate::cube::{fragment, zero_accumulator};
 
 /// Output tile rows and columns, and the K step.
 pub(crate) const BM: usize = 64;
@@ -198,40 +198,10 @@ fn product_mma<F: Float, S: Float>(
 ) {
     let p = UNIT_POS_Y as usize;
     let (pr, pc) = (p / 2usize * 32usize, p % 2usize * 32usize);
-    let zero = F::new(0.0);
-    let undef = cmma::MatrixLayout::Undefined;
-    let acc00 = cmma::Matrix::<F>::from_value(
-        cmma::MatrixIdent::Accumulator,
-        16usize,
-        16usize,
-        8usize,
-        undef,
-        zero,
-    );
-    let acc01 = cmma::Matrix::<F>::from_value(
-        cmma::MatrixIdent::Accumulator,
-        16usize,
-        16usize,
-        8usize,
-        undef,
-        zero,
-    );
-    let acc10 = cmma::Matrix::<F>::from_value(
-        cmma::MatrixIdent::Accumulator,
-        16usize,
-        16usize,
-        8usize,
-        undef,
-        zero,
-    );
-    let acc11 = cmma::Matrix::<F>::from_value(
-        cmma::MatrixIdent::Accumulator,
-        16usize,
-        16usize,
-        8usize,
-        undef,
-        zero,
-    );
+    let acc00 = zero_accumulator::<F>();
+    let acc01 = zero_accumulator::<F>();
+    let acc10 = zero_accumulator::<F>();
+    let acc11 = zero_accumulator::<F>();
     let mut ra = Array::<F>::new(PER_UNIT);
     let mut rb = Array::<F>::new(PER_UNIT);
     let steps = (g.k + BK - 1usize) / BK;

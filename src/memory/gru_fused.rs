@@ -410,63 +410,14 @@ mod imp {
             }
             if super::tile() && crate::matmul::tf32() && gi.dtype == burn::tensor::DType::F32 {
                 // One launch per step: the product and the gate math (`gru_tile_kernel.rs`).
-                use super::super::gru_tile_kernel::{ROWS, UNITS, UNITS_J, gru_tile_forward};
-                let count = cubecl::CubeCount::Static(
-                    h.div_ceil(UNITS_J) as u32,
-                    n.div_ceil(ROWS) as u32,
-                    1,
-                );
-                let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
                 let mma = crate::matmul::tf32_fragments(&client);
                 let w: CubeTensor<R> = prim(w_hh);
+                let tensors = [&gi, &w, &b_hh, &h0, &out, &saved];
                 for t in 0..l {
-                    let args = || {
-                        (
-                            gi.clone().into_tensor_arg(),
-                            w.clone().into_tensor_arg(),
-                            b_hh.clone().into_tensor_arg(),
-                            h0.clone().into_tensor_arg(),
-                            out.clone().into_tensor_arg(),
-                            saved.clone().into_tensor_arg(),
-                        )
-                    };
-                    let (a0, a1, a2, a3, a4, a5) = args();
-                    // SAFETY: every global access of the kernel is guarded by the batch and
-                    // hidden bounds; shared-memory indices are in range by construction.
-                    unsafe {
-                        if mma {
-                            gru_tile_forward::launch_unchecked::<F, cubecl::tf32, R>(
-                                &client,
-                                count.clone(),
-                                dim,
-                                a0,
-                                a1,
-                                a2,
-                                a3,
-                                a4,
-                                a5,
-                                t,
-                                n,
-                                h,
-                                true,
-                            );
-                        } else {
-                            gru_tile_forward::launch_unchecked::<F, F, R>(
-                                &client,
-                                count.clone(),
-                                dim,
-                                a0,
-                                a1,
-                                a2,
-                                a3,
-                                a4,
-                                a5,
-                                t,
-                                n,
-                                h,
-                                false,
-                            );
-                        }
+                    if mma {
+                        tile_step::<R, F, cubecl::tf32>(tensors, t, n, h, true);
+                    } else {
+                        tile_step::<R, F, F>(tensors, t, n, h, false);
                     }
                 }
                 return (out, saved);
@@ -581,6 +532,30 @@ mod imp {
             let dh0 = wrap::<Self, 3>(m).sum_dim(0).reshape([n, h]) + wrap::<Self, 2>(carry);
             let (dw, db) = weight_grads::<Self>(wrap(h0), wrap(out), dgh_t);
             (dgi_p, prim(dh0), prim(dw), prim(db))
+        }
+    }
+
+    /// One launch of `gru_tile_kernel::gru_tile_forward` (forward step `t`) with fragment element
+    /// type `S`; `tensors` are `gi`, `w_hh`, `b_hh`, `h0`, `out`, `saved`.
+    fn tile_step<R: CubeRuntime, F: FloatElement, S: cubecl::prelude::Float>(
+        tensors: [&CubeTensor<R>; 6],
+        t: usize,
+        n: usize,
+        h: usize,
+        mma: bool,
+    ) {
+        use super::super::gru_tile_kernel::{ROWS, UNITS, UNITS_J, gru_tile_forward};
+        let client = tensors[0].client.clone();
+        let count =
+            cubecl::CubeCount::Static(h.div_ceil(UNITS_J) as u32, n.div_ceil(ROWS) as u32, 1);
+        let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
+        let [gi, w_hh, b_hh, h0, out, saved] = tensors.map(|x| x.clone().into_tensor_arg());
+        // SAFETY: every global access of the kernel is guarded by the batch and hidden bounds;
+        // shared-memory indices are in range by construction.
+        unsafe {
+            gru_tile_forward::launch_unchecked::<F, S, R>(
+                &client, count, dim, gi, w_hh, b_hh, h0, out, saved, t, n, h, mma,
+            );
         }
     }
 

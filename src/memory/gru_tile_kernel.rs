@@ -21,7 +21,7 @@
 use cubecl::prelude::*;
 
 use super::gru_kernel::{previous_hidden, unit_forward};
-use crate::cube::fragment;
+use crate::cube::{fragment, zero_accumulator};
 
 /// Batch rows per cube.
 pub(super) const ROWS: usize = 64;
@@ -115,12 +115,9 @@ fn product_mma<F: Float, S: Float>(
     smem: &mut SharedMemory<F>,
 ) {
     let pr = UNIT_POS_Y as usize * 16usize;
-    let zero = F::new(0.0);
-    let undef = cmma::MatrixLayout::Undefined;
-    let acc = cmma::MatrixIdent::Accumulator;
-    let acc_r = cmma::Matrix::<F>::from_value(acc, 16usize, 16usize, 8usize, undef, zero);
-    let acc_z = cmma::Matrix::<F>::from_value(acc, 16usize, 16usize, 8usize, undef, zero);
-    let acc_n = cmma::Matrix::<F>::from_value(acc, 16usize, 16usize, 8usize, undef, zero);
+    let acc_r = zero_accumulator::<F>();
+    let acc_z = zero_accumulator::<F>();
+    let acc_n = zero_accumulator::<F>();
     let mut ra = Array::<F>::new(A_PER_UNIT);
     let mut rb = Array::<F>::new(B_PER_UNIT);
     let steps = (hidden + BK - 1usize) / BK;
