@@ -26,6 +26,7 @@ fn fused_gru_equals_generic_on_wgpu() {
         gru_fused::set_persistent(persistent);
         gru_fused::set_tile(tile);
         let launches = gru_fused::persistent_launches();
+        let (tile_fwd, tile_bwd) = gru_fused::tile_passes();
         Ad::seed(&device, 3);
         let reports = conformance::check_fused_gru::<Ad>(&device, 1e-5).unwrap();
         for r in &reports {
@@ -43,6 +44,15 @@ fn fused_gru_equals_generic_on_wgpu() {
             assert_eq!(ran, 6, "persistent kernels launched");
         } else {
             assert_eq!(ran, 0, "persistent kernels launched while off");
+        }
+        // The one-launch tile steps (forward and backward) ran exactly when on: every layer
+        // the persistent kernels do not take goes through them.
+        let (fwd, bwd) = gru_fused::tile_passes();
+        let (fwd, bwd) = (fwd - tile_fwd, bwd - tile_bwd);
+        if tile {
+            assert!(fwd >= 4 && bwd >= 4, "tile passes {fwd} / {bwd}");
+        } else {
+            assert_eq!((fwd, bwd), (0, 0), "tile passes while off");
         }
     }
     gru_fused::set_persistent(true);

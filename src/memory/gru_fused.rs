@@ -25,6 +25,11 @@
 //! held in shared memory across the L steps, a grid-wide barrier between steps, products on the
 //! FMA units in f32). It is correct on CUDA and WGPU but measured slower than this file's
 //! per-step path on an H200, so it stays an option until its products use tensor cores.
+//!
+//! A third, **off by default** ([`set_tile`], `FPMEM_GRU_TILE=on`), makes every step one
+//! launch in both passes: fpmem's own 64-row tile product with TF32 fragments and the gate math
+//! on the tile while it is in shared memory (`gru_tile_kernel.rs` forward,
+//! `gru_tile_backward.rs` backward).
 
 use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
@@ -75,9 +80,11 @@ static TILE: Switch = Switch::new_off("FPMEM_GRU_TILE");
 /// Turns fpmem's own tile kernels for the per-step products on or off for the whole process:
 /// in the forward pass each step is **one launch**, the product `h_{t−1} W_hh` and the gate
 /// math together (`gru_tile_kernel.rs`: 64 rows × 16 hidden units × 3 gates per cube, TF32
-/// tensor cores on CUDA), and in the backward pass `dgh_t[g] W_gᵀ` runs as
-/// `fpmem::matmul::Kernel::Tile` (64 × 64 output tiles). Only while TF32 is allowed
-/// ([`crate::matmul::tf32`]); with it off the products stay full f32. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
+/// tensor cores on CUDA), and so is each step of the backward pass, the product
+/// `dgh_{t+1} W_hhᵀ` over the three gates and the gate-gradient math (`gru_tile_backward.rs`:
+/// 64 rows × 16 hidden units per cube). Only while TF32 is allowed ([`crate::matmul::tf32`]);
+/// with it off the per-step path runs, its products as `fpmem::matmul::Kernel::Tile` in full
+/// f32. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
 /// (or `fused`), until a GPU measurement says it is faster than the process's
 /// [`crate::matmul::kernel`] (BENCHMARKS.md: cubek's kernels take 36–40 µs per step at the
 /// paper's `[512, 512] × [512, 1536]`, with 48 cubes on 132 multiprocessors).
@@ -88,6 +95,16 @@ pub fn set_tile(enabled: bool) {
 /// Whether the per-step products use the tile kernel.
 pub fn tile() -> bool {
     TILE.get()
+}
+
+static TILE_FORWARD: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+static TILE_BACKWARD: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// How many layer passes this process has run through the one-launch tile steps, as
+/// `(forward, backward)`: what tests and benchmarks check to know which path ran.
+pub fn tile_passes() -> (usize, usize) {
+    use std::sync::atomic::Ordering::Relaxed;
+    (TILE_FORWARD.load(Relaxed), TILE_BACKWARD.load(Relaxed))
 }
 
 /// The product kernel of the per-step products.
@@ -410,6 +427,7 @@ mod imp {
             }
             if super::tile() && crate::matmul::tf32() && gi.dtype == burn::tensor::DType::F32 {
                 // One launch per step: the product and the gate math (`gru_tile_kernel.rs`).
+                super::TILE_FORWARD.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let mma = crate::matmul::tf32_fragments(&client);
                 let w: CubeTensor<R> = prim(w_hh);
                 let tensors = [&gi, &w, &b_hh, &h0, &out, &saved];
@@ -492,6 +510,31 @@ mod imp {
                 let (dw, db) = weight_grads::<Self>(wrap(h0), wrap(out), wrap(dgh_p));
                 return (dgi_p, dh0, prim(dw), prim(db));
             }
+            if super::tile() && crate::matmul::tf32() && out.dtype == burn::tensor::DType::F32 {
+                // One launch per step: the product `dgh_{t+1} W_hhᵀ` and the gate-gradient
+                // math (`gru_tile_backward.rs`), with `W_hhᵀ: [3H, H]` made contiguous once.
+                let w_t: CubeTensor<R> =
+                    burn_cubecl::kernel::into_contiguous(prim(wrap::<Self, 2>(w_hh).transpose()));
+                super::TILE_BACKWARD.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
+                let mma = crate::matmul::tf32_fragments(&client);
+                let tensors = [&dout, &w_t, &saved, &h0, &out, &carry, &dgi_p, &dgh_p];
+                for t in (0..l).rev() {
+                    if mma {
+                        tile_backward_step::<R, F, cubecl::tf32>(tensors, t, l, n, h, true);
+                    } else {
+                        tile_backward_step::<R, F, F>(tensors, t, l, n, h, false);
+                    }
+                }
+                // `dh_0 = dgh_0 W_hhᵀ + carry`, the product as the loop's were.
+                let dgh_0 = wrap::<Self, 3>(dgh_p.clone())
+                    .narrow(0, 0, 1)
+                    .reshape([n, 3 * h]);
+                let dh0 = crate::matmul::matmul_with(crate::matmul::Kernel::Tile, dgh_0, wrap(w_t))
+                    + wrap::<Self, 2>(carry);
+                let (dw, db) = weight_grads::<Self>(wrap(h0), wrap(out), wrap(dgh_p));
+                return (dgi_p, prim(dh0), prim(dw), prim(db));
+            }
             // `W_hhᵀ` split by gate, `[3, H, H]`: `w_g[g][j][i] = W_hh[i][g·H + j]`, made
             // contiguous once per backward pass. Each step's `Σ_g dgh_t[g] W_gᵀ` is then one
             // batched matmul with three N × H outputs instead of one, so it fills the GPU
@@ -555,6 +598,33 @@ mod imp {
         unsafe {
             gru_tile_forward::launch_unchecked::<F, S, R>(
                 &client, count, dim, gi, w_hh, b_hh, h0, out, saved, t, n, h, mma,
+            );
+        }
+    }
+
+    /// One launch of `gru_tile_backward::gru_tile_backward` (backward step `t` of `l`) with
+    /// fragment element type `S`; `tensors` are `dout`, `w_t`, `saved`, `h0`, `out`, `carry`,
+    /// `dgi`, `dgh`.
+    fn tile_backward_step<R: CubeRuntime, F: FloatElement, S: cubecl::prelude::Float>(
+        tensors: [&CubeTensor<R>; 8],
+        t: usize,
+        l: usize,
+        n: usize,
+        h: usize,
+        mma: bool,
+    ) {
+        use super::super::gru_tile_backward::{ROWS, UNITS, UNITS_J, gru_tile_backward};
+        let client = tensors[0].client.clone();
+        let count =
+            cubecl::CubeCount::Static(h.div_ceil(UNITS_J) as u32, n.div_ceil(ROWS) as u32, 1);
+        let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
+        let [dout, w_t, saved, h0, out, carry, dgi, dgh] =
+            tensors.map(|x| x.clone().into_tensor_arg());
+        // SAFETY: every global access of the kernel is guarded by the batch, hidden and length
+        // bounds; shared-memory indices are in range by construction.
+        unsafe {
+            gru_tile_backward::launch_unchecked::<F, S, R>(
+                &client, count, dim, dout, w_t, saved, h0, out, carry, dgi, dgh, t, l, n, h, mma,
             );
         }
     }

@@ -40,6 +40,8 @@ mod gru_kernel;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_persistent;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod gru_tile_backward;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_tile_kernel;
 pub mod identity;
 pub mod s4d;
