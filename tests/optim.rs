@@ -93,7 +93,11 @@ fn fused_optimiser_equals_generic_on_wgpu() {
     for r in &reports {
         println!("{r}");
     }
-    assert_eq!(reports.len(), 2, "adam and blend");
+    assert_eq!(
+        reports.len(),
+        5,
+        "adam and blend per tensor, adam, blend and a module's Polyak step multi-tensor"
+    );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }
 

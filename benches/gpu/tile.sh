@@ -4,7 +4,8 @@
 # one call: correctness first (`selftest` precise-matmul, where the tile with TF32 is judged
 # at TILE_TF32_TOL; the fused GRU with the tile and TF32 against the generic GRU), `bench ops`
 # for Burn's product and the tile, then learning steps with `FPMEM_GRU_TILE` off and on (and
-# `FPMEM_MATMUL=tile` for every product), every method at the default, and our PyTorch
+# `FPMEM_MATMUL=tile` for every product; `FPMEM_MULTI_TENSOR=on`, the multi-tensor Adam and
+# Polyak launches, for FB-stack and with the tile for FB-GRU), every method at the default, and our PyTorch
 # reference last (the side-by-side table). Steps start only while the call has time left
 # ($BUDGET seconds, default 420). Writes $OUT/bench_update.jsonl (markers say which setting),
 # selftest_*.txt, ops.jsonl, criterion*.txt, torch_memory.jsonl, torch_update.jsonl.
@@ -23,12 +24,20 @@ timeout 90 "$BIN/fpmem" selftest --backend cuda --only precise-matmul > "$OUT/se
 log "selftest fused-gru with the tile, TF32"
 FPMEM_GRU_TILE=on timeout 60 "$BIN/fpmem" selftest --backend cuda --only fused-gru --tf32 --tol 1e-3 \
     > "$OUT/selftest_gru_tile.txt" 2>&1
+log "selftest fused-optim (per tensor and multi-tensor)"
+timeout 60 "$BIN/fpmem" selftest --backend cuda --only fused-optim > "$OUT/selftest_optim.txt" 2>&1
 log "bench ops (burn, tile)"
 timeout 60 "$BIN/fpmem" bench ops --backend cuda --kernels burn,tile > "$OUT/ops.jsonl" 2> "$OUT/ops.err"
 mark "default"
 b 40 --agent fb-gru --window 32
 mark "FPMEM_GRU_TILE=on"
 BENV=FPMEM_GRU_TILE=on b 40 --agent fb-gru --window 32 --phases
+mark "FPMEM_MULTI_TENSOR=on"
+BENV=FPMEM_MULTI_TENSOR=on b 40 --agent fb-stack --window 4
+mark "default"
+b 40 --agent fb-stack --window 4
+mark "FPMEM_GRU_TILE=on FPMEM_MULTI_TENSOR=on"
+BENV="FPMEM_GRU_TILE=on FPMEM_MULTI_TENSOR=on" b 40 --agent fb-gru --window 32
 # The criterion GRU ([512, 64, 512], 2 layers, forward + backward) with the tile off and on, and
 # cuDNN's nn.GRU at the same shape (the issue's 1.5× criterion), if $BIN has `memory-bench`.
 if [ -x "$BIN/memory-bench" ] && left; then

@@ -22,6 +22,27 @@ impl<B: AutodiffBackend> ModuleVisitor<B> for CollectInner<B> {
     }
 }
 
+/// The target's parameters, rank-erased, in traversal order.
+struct CollectTarget<B: Backend>(Vec<FloatTensor<B>>);
+
+impl<B: Backend> ModuleVisitor<B> for CollectTarget<B> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
+        self.0.push(prim(p.val()));
+    }
+}
+
+/// Puts blended tensors in place, in traversal order (ids kept).
+struct Put<B: Backend>(std::vec::IntoIter<FloatTensor<B>>);
+
+impl<B: Backend> ModuleMapper<B> for Put<B> {
+    fn map_float<const D: usize>(&mut self, p: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
+        match self.0.next() {
+            Some(t) => p.map(|_| wrap(t)),
+            None => p,
+        }
+    }
+}
+
 struct Blend<B: Backend> {
     src: std::vec::IntoIter<FloatTensor<B>>,
     tau: f64,
@@ -61,6 +82,30 @@ pub fn polyak<B: AutodiffBackend, M: AutodiffModule<B>>(
 ) -> M::InnerModule {
     let mut c = CollectInner::<B>(Vec::new());
     online.visit(&mut c);
+    let c = if crate::optim::multi_on::<B::InnerBackend>() {
+        // One launch for many tensor pairs (`FPMEM_MULTI_TENSOR=on`), where the structures
+        // match; else the per-tensor blends below.
+        let mut t = CollectTarget::<B::InnerBackend>(Vec::new());
+        target.visit(&mut t);
+        let same = t.0.len() == c.0.len()
+            && t.0.iter().zip(&c.0).all(|(a, b)| {
+                use burn::tensor::TensorMetadata;
+                a.shape() == b.shape()
+            });
+        if same {
+            let pairs = t.0.into_iter().zip(c.0).collect();
+            match crate::optim::blend_many::<B::InnerBackend>(pairs, tau) {
+                Ok(out) => {
+                    return target.map(&mut Put::<B::InnerBackend>(out.into_iter()));
+                }
+                Err(pairs) => CollectInner(pairs.into_iter().map(|(_, b)| b).collect()),
+            }
+        } else {
+            c
+        }
+    } else {
+        c
+    };
     let mut blend = Blend {
         src: c.0.into_iter(),
         tau,

@@ -7,8 +7,12 @@ use burn::optim::GradientsParams;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Tensor};
 
-use super::{AdamConfig, available, blend, enabled, set_enabled};
+use super::fused::blend_many;
+use super::{
+    AdamConfig, MULTI_MAX, available, blend, enabled, multi_tensor, set_enabled, set_multi_tensor,
+};
 use crate::Result;
+use crate::cube::{prim, wrap};
 use crate::memory::conformance::{CheckReport, max_rel_diff};
 
 /// A small network whose parameters have the shapes that matter: row-padded matrices
@@ -17,7 +21,12 @@ use crate::memory::conformance::{CheckReport, max_rel_diff};
 struct Probe<B: Backend> {
     l1: Linear<B>,
     norm: LayerNorm<B>,
+    /// Layers enough for 22 parameter tensors in all: more than one multi-tensor launch's
+    /// worth on runtimes with few bindings (llvmpipe: 4 per Adam launch, 9 per blend).
+    deep: Vec<Linear<B>>,
     l2: Linear<B>,
+    /// Not in the forward pass: no gradient, so every step must leave it as it was.
+    idle: Linear<B>,
 }
 
 impl<B: Backend> Probe<B> {
@@ -25,13 +34,18 @@ impl<B: Backend> Probe<B> {
         Probe {
             l1: LinearConfig::new(5, 7).init(device),
             norm: LayerNormConfig::new(7).init(device),
+            deep: (0..7)
+                .map(|_| LinearConfig::new(7, 7).init(device))
+                .collect(),
             l2: LinearConfig::new(7, 3).init(device),
+            idle: LinearConfig::new(2, 2).init(device),
         }
     }
 
     fn forward(&self, x: Tensor<B, 2>) -> Tensor<B, 2> {
-        self.l2
-            .forward(self.norm.forward(self.l1.forward(x)).tanh())
+        let h = self.norm.forward(self.l1.forward(x)).tanh();
+        let h = self.deep.iter().fold(h, |h, l| l.forward(h).tanh());
+        self.l2.forward(h)
     }
 }
 
@@ -78,8 +92,9 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
     // Burn initialises parameters lazily, per clone: draw them once before cloning.
     let _ = flat(&start);
     let x = Tensor::<B, 2>::random([9, 5], Distribution::Normal(0.0, 1.0), device);
-    let train = |fused: bool| {
+    let train_with = |fused: bool, multi: bool| {
         set_enabled(fused);
+        set_multi_tensor(multi);
         let mut opt = AdamConfig::new().with_grad_clamp(Some(0.05)).init::<B>();
         let mut m = start.clone();
         for _ in 0..4 {
@@ -89,8 +104,17 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
         }
         flat(&m.valid())
     };
-    let fused = train(true);
-    let generic = train(false);
+    let was_multi = multi_tensor();
+    let fused = train_with(true, false);
+    let multi = train_with(true, true);
+    let generic = train_with(false, false);
+    let adam_multi = CheckReport::diff(
+        "multi_vs_generic/adam",
+        "optim",
+        worst(multi, generic.clone()),
+        tol,
+        "as fused_vs_generic/adam, up to MULTI_MAX tensors per launch".into(),
+    );
     let moved = worst(generic.clone(), flat(&start.valid()));
     let mut adam = CheckReport::diff(
         "fused_vs_generic/adam",
@@ -116,7 +140,71 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
     };
     let fused = pairs(true);
     let generic = pairs(false);
+    // Many pairs at once (more than one launch's worth), dense and transposed, against the
+    // per-pair generic blend.
+    let many: Vec<_> = (0..MULTI_MAX + 3)
+        .map(|i| {
+            let (rows, cols) = (3 + i % 4, 2 + i % 5);
+            let t = if i % 2 == 0 {
+                r([rows, cols])
+            } else {
+                r([cols, rows]).transpose()
+            };
+            (t, r([rows, cols]))
+        })
+        .collect();
+    set_enabled(true);
+    set_multi_tensor(true);
+    let pairs_prim = many
+        .iter()
+        .map(|(t, o)| (prim(t.clone()), prim(o.clone())))
+        .collect();
+    let blended = blend_many::<B::InnerBackend>(pairs_prim, 0.2);
+    set_enabled(false);
+    let many_worst = match blended {
+        Ok(out) => out
+            .into_iter()
+            .zip(&many)
+            .map(|(o, (t, on))| {
+                let n = on.shape().num_elements();
+                let o: Tensor<B::InnerBackend, 2> = wrap(o);
+                max_rel_diff(
+                    o.reshape([n]),
+                    blend(t.clone(), on.clone(), 0.2).reshape([n]),
+                )
+            })
+            .fold(0.0f32, f32::max),
+        Err(_) => f32::INFINITY,
+    };
+    // The Polyak step of a whole module (22 parameter tensors) through both paths.
+    let online = Probe::<B>::new(device);
+    let _ = flat(&online);
+    let through = |multi: bool| {
+        set_enabled(multi);
+        set_multi_tensor(multi);
+        flat(&crate::fp::polyak::polyak(start.valid(), &online, 0.3))
+    };
+    let module_multi = through(true);
+    let module_generic = through(false);
     set_enabled(was);
+    set_multi_tensor(was_multi);
+    let polyak_module = CheckReport::diff(
+        "multi_vs_generic/polyak",
+        "optim",
+        worst(module_multi, module_generic),
+        tol,
+        "τ = 0.3 over a module of 22 parameter tensors".into(),
+    );
+    let polyak_multi = CheckReport::diff(
+        "multi_vs_generic/blend",
+        "optim",
+        many_worst,
+        tol,
+        format!(
+            "{} pairs of 6–42 elements, dense and transposed",
+            MULTI_MAX + 3
+        ),
+    );
     let polyak = CheckReport::diff(
         "fused_vs_generic/blend",
         "optim",
@@ -124,5 +212,5 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
         tol,
         "(1 − τ)·a + τ·b, a [6, 11] dense and transposed".into(),
     );
-    Ok(vec![adam, polyak])
+    Ok(vec![adam, polyak, adam_multi, polyak_multi, polyak_module])
 }

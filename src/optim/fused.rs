@@ -4,6 +4,7 @@
 
 use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
+use burn::tensor::ops::FloatTensor;
 
 use crate::cube::Switch;
 
@@ -18,6 +19,89 @@ pub fn set_enabled(enabled: bool) {
 /// Whether the fused optimiser kernels are used on the backends that have them.
 pub fn enabled() -> bool {
     SWITCH.get()
+}
+
+static MULTI: Switch = Switch::new_off("FPMEM_MULTI_TENSOR");
+
+/// Turns the multi-tensor launches on or off for the whole process: one Adam launch for up to
+/// [`MULTI_MAX`] parameter tensors of an optimiser, one Polyak launch for up to as many tensor
+/// pairs (`adam_step_many`, `blend_many` in `src/optim/kernel.rs`) instead of one launch per
+/// tensor — an FB-GRU update's 56 Adam and 34 blend launches become 3 and 2 on CUDA (1,024
+/// bindings), 15 and 4 on llvmpipe (31), counted with `scripts/launches.py`. Default: **off**
+/// unless the environment has `FPMEM_MULTI_TENSOR=on`, until a GPU measurement says what it
+/// saves (BENCHMARKS.md). Without effect while [`enabled`] is off.
+pub fn set_multi_tensor(enabled: bool) {
+    MULTI.set(enabled);
+}
+
+/// Whether the multi-tensor launches are on.
+pub fn multi_tensor() -> bool {
+    MULTI.get()
+}
+
+/// Tensors per multi-tensor launch at most (fewer where the runtime has fewer bindings: an
+/// Adam launch binds 7 tensors per parameter).
+pub const MULTI_MAX: usize = 32;
+
+/// Whether the multi-tensor path runs on backend `B` now.
+pub(crate) fn multi_on<B: Backend>() -> bool {
+    enabled() && multi_tensor() && available::<B>()
+}
+
+/// One parameter of a multi-tensor Adam step, rank-erased: parameter, gradient and the previous
+/// moments `(m, v)` (`None` at the first step).
+pub(crate) type AdamItem<B> = (
+    FloatTensor<B>,
+    FloatTensor<B>,
+    Option<(FloatTensor<B>, FloatTensor<B>)>,
+);
+
+/// A `(target, online)` pair of one Polyak blend, rank-erased.
+pub(crate) type BlendPair<B> = (FloatTensor<B>, FloatTensor<B>);
+
+/// `(p, m, v)` after one step, rank-erased.
+pub(crate) type AdamOut<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
+
+/// One Adam step of every item (all sharing the scalars `s`) in as few launches as the runtime
+/// allows: `Ok` with the outputs in the items' order where [`multi_on`] holds, else the items
+/// back.
+pub(crate) fn adam_update_many<B: Backend>(
+    items: Vec<AdamItem<B>>,
+    s: &AdamScalars,
+) -> Result<Vec<AdamOut<B>>, Vec<AdamItem<B>>> {
+    if !multi_on::<B>() {
+        return Err(items);
+    }
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    {
+        imp::adam_many::<B>(items, s)
+    }
+    #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+    {
+        let _ = s;
+        Err(items)
+    }
+}
+
+/// The Polyak blend `(1 − τ) · target + τ · online` of every pair `(target, online)` (of one
+/// shape each) in as few launches as the runtime allows: `Ok` with the blends in order where
+/// [`multi_on`] holds, else the pairs back.
+pub(crate) fn blend_many<B: Backend>(
+    pairs: Vec<BlendPair<B>>,
+    tau: f64,
+) -> Result<Vec<FloatTensor<B>>, Vec<BlendPair<B>>> {
+    if !multi_on::<B>() {
+        return Err(pairs);
+    }
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    {
+        imp::blend_many::<B>(pairs, tau)
+    }
+    #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
+    {
+        let _ = tau;
+        Err(pairs)
+    }
 }
 
 /// Whether backend `B` has the fused optimiser kernels (independent of [`enabled`]).
@@ -119,8 +203,10 @@ pub fn blend<B: Backend, const D: usize>(
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
-    use super::super::kernel::{adam_step, blend as blend_kernel};
-    use super::{AdamInputs, AdamScalars};
+    use super::super::kernel::{
+        adam_step, adam_step_many, blend as blend_kernel, blend_many as blend_many_kernel,
+    };
+    use super::{AdamInputs, AdamItem, AdamOut, AdamScalars, MULTI_MAX};
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
@@ -128,6 +214,7 @@ mod imp {
     use crate::cube::{elementwise_dims, prim, run_as, wrap};
     use burn::tensor::Tensor;
     use burn::tensor::backend::Backend;
+    use burn::tensor::ops::FloatTensor;
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
 
@@ -173,6 +260,188 @@ mod imp {
             Err(back) => back,
         };
         Err(pair)
+    }
+
+    pub(super) fn adam_many<B: Backend>(
+        items: Vec<AdamItem<B>>,
+        s: &AdamScalars,
+    ) -> Result<Vec<AdamOut<B>>, Vec<AdamItem<B>>> {
+        #[cfg(feature = "cuda")]
+        let items = match run_as::<_, Vec<AdamItem<CudaRaw>>, Vec<AdamOut<B>>, _>(items, |x| {
+            <CudaRaw as RawCube>::adam_many(x, s)
+        }) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let items = match run_as::<_, Vec<AdamItem<WgpuRaw>>, Vec<AdamOut<B>>, _>(items, |x| {
+            <WgpuRaw as RawCube>::adam_many(x, s)
+        }) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
+        Err(items)
+    }
+
+    pub(super) fn blend_many<B: Backend>(
+        pairs: Vec<Pair<B>>,
+        tau: f64,
+    ) -> Result<Vec<FloatTensor<B>>, Vec<Pair<B>>> {
+        #[cfg(feature = "cuda")]
+        let pairs = match run_as::<_, Vec<Pair<CudaRaw>>, Vec<FloatTensor<B>>, _>(pairs, |x| {
+            <CudaRaw as RawCube>::blend_many(x, tau)
+        }) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let pairs = match run_as::<_, Vec<Pair<WgpuRaw>>, Vec<FloatTensor<B>>, _>(pairs, |x| {
+            <WgpuRaw as RawCube>::blend_many(x, tau)
+        }) {
+            Ok(out) => return Ok(out),
+            Err(back) => back,
+        };
+        Err(pairs)
+    }
+
+    use super::BlendPair as Pair;
+
+    /// Cube size of the multi-tensor launches.
+    const MANY_DIM: u32 = 256;
+
+    /// Tensors per multi-tensor launch on `client`'s runtime, where each tensor brings `per`
+    /// bindings (at least 1).
+    fn chunk_len<R: CubeRuntime>(client: &cubecl::client::ComputeClient<R>, per: usize) -> usize {
+        let bindings = client.properties().hardware.max_bindings as usize;
+        (bindings.saturating_sub(2) / per).clamp(1, MULTI_MAX)
+    }
+
+    /// An uninitialised tensor of `like`'s shape and type.
+    fn empty_like<R: CubeRuntime>(like: &CubeTensor<R>) -> CubeTensor<R> {
+        use burn::tensor::TensorMetadata;
+        burn_cubecl::ops::numeric::empty_device_dtype(
+            like.client.clone(),
+            like.device.clone(),
+            like.shape(),
+            like.dtype,
+        )
+    }
+
+    fn elements<R: CubeRuntime>(t: &CubeTensor<R>) -> usize {
+        use burn::tensor::TensorMetadata;
+        t.shape().num_elements()
+    }
+
+    /// The raw CubeCL backends' multi-tensor launches: consecutive items (with the same
+    /// first-step flag, for Adam) up to [`chunk_len`] at a time, outputs in the items' order.
+    trait RawCube: Backend {
+        fn adam_many(items: Vec<AdamItem<Self>>, s: &AdamScalars) -> Vec<AdamOut<Self>>;
+        fn blend_many(pairs: Vec<Pair<Self>>, tau: f64) -> Vec<FloatTensor<Self>>;
+    }
+
+    impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> RawCube
+        for CubeBackend<R, F, I, BT>
+    {
+        fn adam_many(items: Vec<AdamItem<Self>>, s: &AdamScalars) -> Vec<AdamOut<Self>> {
+            use cubecl::prelude::{SequenceArg, Tensor as KTensor};
+            let mut outs = Vec::with_capacity(items.len());
+            let Some(client) = items.first().map(|it| it.0.client.clone()) else {
+                return outs;
+            };
+            let per = chunk_len(&client, 7);
+            let mut items = items.into_iter().peekable();
+            while let Some(head) = items.next() {
+                let first = head.2.is_none();
+                let mut chunk = vec![head];
+                while chunk.len() < per && items.peek().is_some_and(|it| it.2.is_none() == first) {
+                    chunk.extend(items.next());
+                }
+                let mut args: [SequenceArg<R, KTensor<F>>; 7] = Default::default();
+                let mut longest = 0;
+                for (p, g, moments) in chunk {
+                    longest = longest.max(elements(&p));
+                    let (po, mo, vo) = (empty_like(&p), empty_like(&p), empty_like(&p));
+                    // At the first step the kernel does not read `m`, `v`: pass `p` instead.
+                    let (m, v) = moments.unwrap_or_else(|| (p.clone(), p.clone()));
+                    for (arg, t) in
+                        args.iter_mut()
+                            .zip([p, g, m, v, po.clone(), mo.clone(), vo.clone()])
+                    {
+                        arg.push(t.into_tensor_arg());
+                    }
+                    outs.push((po, mo, vo));
+                }
+                let tensors = args[0].values.len() as u32;
+                let [p, g, m, v, po, mo, vo] = args;
+                adam_step_many::launch::<F, R>(
+                    &client,
+                    cubecl::CubeCount::Static(
+                        longest.div_ceil(MANY_DIM as usize).max(1) as u32,
+                        tensors,
+                        1,
+                    ),
+                    cubecl::CubeDim::new_1d(MANY_DIM),
+                    p,
+                    g,
+                    m,
+                    v,
+                    po,
+                    mo,
+                    vo,
+                    u32::from(first),
+                    u32::from(s.clamp.is_some()),
+                    s.clamp.unwrap_or(0.0),
+                    s.beta_1,
+                    s.beta_2,
+                    s.factor,
+                    s.eps_term,
+                    s.lr as f32,
+                );
+            }
+            outs
+        }
+
+        fn blend_many(pairs: Vec<Pair<Self>>, tau: f64) -> Vec<FloatTensor<Self>> {
+            use cubecl::prelude::{SequenceArg, Tensor as KTensor};
+            let mut outs = Vec::with_capacity(pairs.len());
+            let Some(client) = pairs.first().map(|pair| pair.0.client.clone()) else {
+                return outs;
+            };
+            let per = chunk_len(&client, 3);
+            let mut pairs = pairs.into_iter();
+            loop {
+                let chunk: Vec<_> = pairs.by_ref().take(per).collect();
+                if chunk.is_empty() {
+                    return outs;
+                }
+                let mut args: [SequenceArg<R, KTensor<F>>; 3] = Default::default();
+                let mut longest = 0;
+                for (a, b) in chunk {
+                    longest = longest.max(elements(&a));
+                    let out = empty_like(&a);
+                    for (arg, t) in args.iter_mut().zip([a, b, out.clone()]) {
+                        arg.push(t.into_tensor_arg());
+                    }
+                    outs.push(out);
+                }
+                let tensors = args[0].values.len() as u32;
+                let [a, b, out] = args;
+                blend_many_kernel::launch::<F, R>(
+                    &client,
+                    cubecl::CubeCount::Static(
+                        longest.div_ceil(MANY_DIM as usize).max(1) as u32,
+                        tensors,
+                        1,
+                    ),
+                    cubecl::CubeDim::new_1d(MANY_DIM),
+                    a,
+                    b,
+                    out,
+                    (1.0 - tau) as f32,
+                    tau as f32,
+                );
+            }
+        }
     }
 
     fn adam_raw<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement, const D: usize>(

@@ -10,7 +10,9 @@
 //! Burn's fusion backends) the same arithmetic runs as tensor operations in Burn's order, so on
 //! ndarray the result is bit-identical to Burn's `Adam` (tested).
 //!
-//! `FPMEM_FUSED_OPTIM=generic` (or [`set_enabled`]) switches the kernels off.
+//! `FPMEM_FUSED_OPTIM=generic` (or [`set_enabled`]) switches the kernels off;
+//! `FPMEM_MULTI_TENSOR=on` (or [`set_multi_tensor`]) steps up to [`MULTI_MAX`] tensors per
+//! launch.
 
 mod adam;
 mod check;
@@ -20,4 +22,7 @@ mod kernel;
 
 pub use adam::{Adam, AdamConfig};
 pub use check::check_fused;
-pub use fused::{available, blend, enabled, set_enabled};
+pub use fused::{
+    MULTI_MAX, available, blend, enabled, multi_tensor, set_enabled, set_multi_tensor,
+};
+pub(crate) use fused::{blend_many, multi_on};
