@@ -29,7 +29,8 @@
 //! A third, **off by default** ([`set_tile`], `FPMEM_GRU_TILE=on`), makes every step one
 //! launch in both passes: fpmem's own 64-row tile product with TF32 fragments and the gate math
 //! on the tile while it is in shared memory (`gru_tile_kernel.rs` forward,
-//! `gru_tile_backward.rs` backward).
+//! `gru_tile_backward.rs` backward). It is correct on CUDA and WGPU but measured slower than the
+//! per-step path on an H100.
 
 use burn::tensor::Tensor;
 use burn::tensor::backend::Backend;
@@ -84,10 +85,11 @@ static TILE: Switch = Switch::new_off("FPMEM_GRU_TILE");
 /// `dgh_{t+1} W_hhᵀ` over the three gates and the gate-gradient math (`gru_tile_backward.rs`:
 /// 64 rows × 16 hidden units per cube). Only while TF32 is allowed ([`crate::matmul::tf32`]);
 /// with it off the per-step path runs, its products as `fpmem::matmul::Kernel::Tile` in full
-/// f32. Default: **off** unless the environment has `FPMEM_GRU_TILE=on`
-/// (or `fused`), until a GPU measurement says it is faster than the process's
-/// [`crate::matmul::kernel`] (BENCHMARKS.md: cubek's kernels take 36–40 µs per step at the
-/// paper's `[512, 512] × [512, 1536]`, with 48 cubes on 132 multiprocessors).
+/// f32. Default: **off** unless the environment has `FPMEM_GRU_TILE=on` (or `fused`): on an
+/// H100 (2026-12-15, FB-GRU L = 32) it measured slower than the per-step path with the
+/// process's [`crate::matmul::kernel`], 30.6 against 26.1 ms per learning step, ≈ +20 µs per
+/// forward step and ≈ +16 µs per backward step (BENCHMARKS.md): the tile's K loop is latency
+/// bound.
 pub fn set_tile(enabled: bool) {
     TILE.set(enabled);
 }

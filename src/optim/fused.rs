@@ -28,8 +28,11 @@ static MULTI: Switch = Switch::new_off("FPMEM_MULTI_TENSOR");
 /// pairs (`adam_step_many`, `blend_many` in `src/optim/kernel.rs`) instead of one launch per
 /// tensor — an FB-GRU update's 56 Adam and 34 blend launches become 3 and 2 on CUDA (1,024
 /// bindings), 15 and 4 on llvmpipe (31), counted with `scripts/launches.py`. Default: **off**
-/// unless the environment has `FPMEM_MULTI_TENSOR=on`, until a GPU measurement says what it
-/// saves (BENCHMARKS.md). Without effect while [`enabled`] is off.
+/// unless the environment has `FPMEM_MULTI_TENSOR=on`: on an H100 (2026-12-15) it made the
+/// launch-bound FB-stack step 11.48 → 10.99 ms, but the first update took 42.8 s against 6.0 s
+/// (NVRTC compiling the kernels with up to 32 × 7 bindings, once per chunk length), which
+/// 0.5 ms per step repays only after ≈ 75,000 steps (BENCHMARKS.md). Turn it on for long runs.
+/// Without effect while [`enabled`] is off.
 pub fn set_multi_tensor(enabled: bool) {
     MULTI.set(enabled);
 }
