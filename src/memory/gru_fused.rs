@@ -589,11 +589,9 @@ mod imp {
         h: usize,
         mma: bool,
     ) {
-        use super::super::gru_tile_kernel::{ROWS, UNITS, UNITS_J, gru_tile_forward};
+        use super::super::gru_tile_kernel::{gru_tile_forward, launch_dims};
         let client = tensors[0].client.clone();
-        let count =
-            cubecl::CubeCount::Static(h.div_ceil(UNITS_J) as u32, n.div_ceil(ROWS) as u32, 1);
-        let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
+        let (count, dim) = launch_dims(n, h);
         let [gi, w_hh, b_hh, h0, out, saved] = tensors.map(|x| x.clone().into_tensor_arg());
         // SAFETY: every global access of the kernel is guarded by the batch and hidden bounds;
         // shared-memory indices are in range by construction.
@@ -615,11 +613,10 @@ mod imp {
         h: usize,
         mma: bool,
     ) {
-        use super::super::gru_tile_backward::{ROWS, UNITS, UNITS_J, gru_tile_backward};
+        use super::super::gru_tile_backward::gru_tile_backward;
+        use super::super::gru_tile_kernel::launch_dims;
         let client = tensors[0].client.clone();
-        let count =
-            cubecl::CubeCount::Static(h.div_ceil(UNITS_J) as u32, n.div_ceil(ROWS) as u32, 1);
-        let dim = cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32);
+        let (count, dim) = launch_dims(n, h);
         let [dout, w_t, saved, h0, out, carry, dgi, dgh] =
             tensors.map(|x| x.clone().into_tensor_arg());
         // SAFETY: every global access of the kernel is guarded by the batch, hidden and length

@@ -24,12 +24,11 @@
 use cubecl::prelude::*;
 
 use super::gru_kernel::unit_backward;
+// The forward step's tiling (rows and hidden units per cube, units per cube), so that both
+// passes launch on one grid (`gru_tile_kernel::launch_dims`).
+use super::gru_tile_kernel::{ROWS, UNITS, UNITS_J};
 use crate::cube::{fragment, zero_accumulator};
 
-/// Batch rows per cube.
-pub(super) const ROWS: usize = 64;
-/// Hidden units per cube (the tile's 16 columns).
-pub(super) const UNITS_J: usize = 16;
 const BK: usize = 64;
 /// Padded row strides of the shared tiles (multiples of 8 floats: 32-byte aligned fragments).
 const SA: usize = BK + 8;
@@ -37,8 +36,6 @@ const SB: usize = UNITS_J + 8;
 const SC: usize = UNITS_J + 8;
 const B_AT: usize = ROWS * SA;
 const SMEM: usize = B_AT + BK * SB;
-/// Units per cube (4 planes of 32).
-pub(super) const UNITS: usize = 128;
 const A_PER_UNIT: usize = ROWS * BK / UNITS;
 const B_PER_UNIT: usize = BK * UNITS_J / UNITS;
 

@@ -42,6 +42,15 @@ const SMEM: usize = if B_AT + BK * SB > ROWS * SC {
 /// Units per cube (4 planes of 32).
 pub(super) const UNITS: usize = 128;
 const A_PER_UNIT: usize = ROWS * BK / UNITS;
+
+/// Cube count and cube dimension of a launch of [`gru_tile_forward`] (and of the backward step
+/// in `gru_tile_backward.rs`, which shares the tiling) for batch `n` and hidden width `h`.
+pub(super) fn launch_dims(n: usize, h: usize) -> (cubecl::CubeCount, cubecl::CubeDim) {
+    (
+        cubecl::CubeCount::Static(h.div_ceil(UNITS_J) as u32, n.div_ceil(ROWS) as u32, 1),
+        cubecl::CubeDim::new_2d(32, (UNITS / 32) as u32),
+    )
+}
 const B_PER_UNIT: usize = BK * COLS / UNITS;
 
 /// This unit's `h_{t−1}` and `W_hh` elements of K step `kt` into registers (zero outside).
