@@ -354,8 +354,16 @@ pub(crate) fn render(
         root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
         let (title, body) = root.split_vertically(opts.title_height);
         if font.is_some() {
-            let style =
-                TextStyle::from((FAMILY, 22).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
+            // 22 px, smaller where the title is wider than the image (one narrow panel).
+            let fits = |size: u32| {
+                let style = TextStyle::from((FAMILY, size).into_font());
+                title
+                    .estimate_text_size(axes.title, &style)
+                    .is_ok_and(|(w, _)| w + 16 <= width)
+            };
+            let size = (10..=22).rev().find(|&s| fits(s)).unwrap_or(10);
+            let style = TextStyle::from((FAMILY, size).into_font())
+                .pos(Pos::new(HPos::Center, VPos::Center));
             title
                 .draw_text(
                     axes.title,
