@@ -5,19 +5,26 @@
 # `--backend cuda`, the two runs side by side on the one GPU (`--jobs 2`). Expects a stripped
 # CUDA + MuJoCo `fpmem` in $BIN, `.mujoco/` and the RND datasets of the CPU run
 # (`runs/exorl-rnd/datasets`, carried; reused, not collected again). The experiment stops at
-# $SECS seconds (default 500); its finished runs and the evaluations of unfinished ones come
-# back under $OUT/exorl-gpu (checkpoints excluded), and `fpmem report` makes the tables from them.
+# $SECS seconds (default 500); its finished runs and the evaluations and checkpoints (≈ 1 MB a
+# run) of unfinished ones come back as $OUT/exorl-gpu.tgz (the device tool returns files only a
+# few folders deep), and `fpmem report` makes the tables from them. A later call continues them:
+# carry the unpacked folder and name it in $FROM (it is copied to $OUT/exorl-gpu first; the
+# experiment resumes every unfinished run from its checkpoint).
+# $SEEDS (default 0), $STEPS (16000), $EVERY (4000), $JOBS (2) and $ROLLOUTS per task and K
+# (default 10, the paper's; the 2026-12-15 run had 5, too few to rank the methods) set the grid.
 source "$(dirname "$0")/setup.sh"
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 nproc >> "$OUT/machine.txt"
+for t in perf nsys py-spy ncu; do echo "$t: $(command -v $t || ls /opt/nvidia/nsight-*/*/$t /usr/local/cuda/bin/$t 2>/dev/null | head -1)"; done >> "$OUT/machine.txt"
+if [ -n "${FROM:-}" ]; then mkdir -p "$OUT/exorl-gpu" && cp -r "$FROM"/. "$OUT/exorl-gpu"/; fi
 log "experiment dynamics (cuda)"
 timeout "${SECS:-500}" "$BIN/fpmem" experiment dynamics --domains walker-occluded \
     --methods fb-gru,fb-stack --seeds "${SEEDS:-0}" --preset reduced --config configs/popgym-medium.toml \
-    --steps "${STEPS:-16000}" --eval-every "${EVERY:-4000}" --rollouts 5 --episodes 40 --explorer rnd \
-    --rnd-hidden 256 --rnd-batch 256 --jobs 2 --backend cuda --datasets runs/exorl-rnd/datasets \
+    --steps "${STEPS:-16000}" --eval-every "${EVERY:-4000}" --rollouts "${ROLLOUTS:-10}" --episodes 40 --explorer rnd \
+    --rnd-hidden 256 --rnd-batch 256 --jobs "${JOBS:-2}" --backend cuda --datasets runs/exorl-rnd/datasets \
     --out "$OUT/exorl-gpu" > "$OUT/exorl.log" 2>&1
 echo "rc $?" >> "$OUT/exorl.log"
 log "experiment ended"
-find "$OUT/exorl-gpu" -name '*.mpk' -delete
 rm -rf "$OUT/exorl-gpu/datasets"
+tar czf "$OUT/exorl-gpu.tgz" -C "$OUT" exorl-gpu && rm -rf "$OUT/exorl-gpu"
 log done
