@@ -6,8 +6,9 @@
 # the default (each in its own process, so its `first_update_s` is that method's first-call
 # compile time from a warm PTX cache, except the first), then `benches/torch_reference/update.py`
 # for the same methods. Steps start only while the call has time left ($BUDGET seconds from the
-# script's start, default 300). Writes $OUT/criterion.txt, torch_memory.jsonl,
-# bench_update.jsonl, torch_update.jsonl and log.txt.
+# script's start, default 300). Writes criterion.txt, torch_memory.jsonl, bench_update.jsonl,
+# torch_update.jsonl (and their .err files) into $OUT/side-by-side.tgz, since the device tool
+# returns at most 8 files a call; log.txt beside it.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-300}" ]; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader >> "$OUT/machine.txt" 2>&1
@@ -32,3 +33,5 @@ if [ -x "$BIN/memory-bench" ] && left; then
       2> "$OUT/torch_memory.err"
 fi
 log done
+( cd "$OUT" && files=$(ls | grep -v -e '^log.txt$' -e '\.tgz$') && tar czf side-by-side.tgz $files \
+    && rm -f $files )
