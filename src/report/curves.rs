@@ -91,8 +91,9 @@ const FAMILY: &str = "fpmem-report-sans";
 
 /// Finds a TrueType/OpenType font on this machine and registers it with plotters (once per
 /// process). Looks at `$FPMEM_FONT`, then common sans-serif paths (DejaVu, Liberation, Noto,
-/// Arial), then any `.ttf`/`.otf` under the usual font directories. `None` when nothing
-/// loads.
+/// Arial), then any `.ttf`/`.otf` under the usual font directories, then the DejaVu Sans that
+/// matplotlib bundles in a Python installation (`/usr`, `/usr/local`, `/opt/conda`,
+/// `$CONDA_PREFIX`, `$VIRTUAL_ENV`, `~/.local`). `None` when nothing loads.
 pub fn system_font() -> Option<&'static Path> {
     static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
     FONT.get_or_init(|| {
@@ -159,6 +160,50 @@ fn font_candidates() -> Vec<PathBuf> {
         (!plain, p.clone())
     });
     out.extend(found);
+    // Last: the DejaVu Sans that matplotlib bundles, for machines with Python but no system
+    // fonts (headless GPU servers often are).
+    let mut prefixes = vec![
+        PathBuf::from("/usr"),
+        PathBuf::from("/usr/local"),
+        PathBuf::from("/opt/conda"),
+    ];
+    for var in ["CONDA_PREFIX", "VIRTUAL_ENV"] {
+        if let Some(p) = std::env::var_os(var) {
+            prefixes.push(PathBuf::from(p));
+        }
+    }
+    if let Some(home) = std::env::var_os("HOME") {
+        prefixes.push(PathBuf::from(home).join(".local"));
+    }
+    out.extend(matplotlib_fonts(&prefixes));
+    out
+}
+
+/// `PREFIX/lib/python3*/{site,dist}-packages/matplotlib/mpl-data/fonts/ttf/DejaVuSans.ttf`
+/// for each prefix, where the file exists.
+fn matplotlib_fonts(prefixes: &[PathBuf]) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for prefix in prefixes {
+        let Ok(entries) = std::fs::read_dir(prefix.join("lib")) else {
+            continue;
+        };
+        let mut pythons: Vec<PathBuf> = entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with("python3"))
+            .map(|e| e.path())
+            .collect();
+        pythons.sort();
+        for py in pythons {
+            for packages in ["site-packages", "dist-packages"] {
+                let font = py
+                    .join(packages)
+                    .join("matplotlib/mpl-data/fonts/ttf/DejaVuSans.ttf");
+                if font.is_file() {
+                    out.push(font);
+                }
+            }
+        }
+    }
     out
 }
 
@@ -552,4 +597,29 @@ fn draw_panel(
             .map_err(e)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matplotlib_fonts_finds_the_bundled_face_under_a_prefix() {
+        let root = std::env::temp_dir().join(format!("fpmem-fonts-{}", std::process::id()));
+        let ttf = "matplotlib/mpl-data/fonts/ttf/DejaVuSans.ttf";
+        let site = root.join("env/lib/python3.11/site-packages");
+        let dist = root.join("env/lib/python3.9/dist-packages");
+        for dir in [&site, &dist] {
+            std::fs::create_dir_all(dir.join(ttf).parent().unwrap()).unwrap();
+            std::fs::write(dir.join(ttf), b"not a real font").unwrap();
+        }
+        // Not a python3 directory: ignored.
+        let other = root.join("env/lib/perl5/site-packages");
+        std::fs::create_dir_all(other.join(ttf).parent().unwrap()).unwrap();
+        std::fs::write(other.join(ttf), b"x").unwrap();
+        let found = matplotlib_fonts(&[root.join("env"), root.join("missing")]);
+        std::fs::remove_dir_all(&root).unwrap();
+        // python3.11 sorts before python3.9 (by path).
+        assert_eq!(found, vec![site.join(ttf), dist.join(ttf)]);
+    }
 }
