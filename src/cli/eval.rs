@@ -1,10 +1,16 @@
 //! `fpmem eval`: load a run's checkpoint and evaluate it zero-shot again — with more rollouts,
-//! another dynamics scale K, or the other evaluation-time memory mode (§9).
+//! another dynamics scale K, another task of the environment (foundation policies: z inferred
+//! for it from reward-labelled states), or the other evaluation-time memory mode (§9).
+//!
+//! ```text
+//! fpmem eval runs/dynamics/walker-occluded/fb-gru/seed0 --task walk --dynamics 2 --rollouts 20
+//! ```
 
 use super::CliResult;
 use super::backend::BackendKind;
+use crate::Error;
 use crate::eval::{iqm, mean_std};
-use crate::train::{self, EvalMemory, TrainConfig};
+use crate::train::{self, AgentKind, EvalMemory, TrainConfig};
 use burn::backend::Autodiff;
 use clap::Args;
 use std::path::PathBuf;
@@ -20,6 +26,10 @@ pub struct EvalArgs {
     /// Dynamics scale K of the evaluation environment (default: the run's).
     #[arg(long)]
     pub dynamics: Option<f64>,
+    /// Task to score, one of the environment's (default: the run's). Foundation policies infer
+    /// z for it zero-shot; TD3-GRU, trained for one task, takes only its own.
+    #[arg(long)]
+    pub task: Option<String>,
     /// Evaluation-time memory: recondition or carried (default: the run's).
     #[arg(long, value_parser = parse_memory)]
     pub memory_mode: Option<EvalMemory>,
@@ -67,6 +77,18 @@ pub fn run(args: EvalArgs) -> CliResult {
     if let Some(n) = args.z_labels {
         cfg.z_labels = n;
     }
+    if let Some(task) = &args.task {
+        if cfg.agent == AgentKind::Td3 && cfg.task.as_ref() != Some(task) {
+            return Err(Error::InvalidConfig(format!(
+                "{} was trained for task {:?}; TD3-GRU is not zero-shot, so --task can only \
+                 name that task",
+                args.run.display(),
+                cfg.task.as_deref().unwrap_or("(the environment's first)")
+            ))
+            .into());
+        }
+        cfg.task = Some(task.clone());
+    }
     cfg.validate()?;
     let (step, returns, steps) = crate::with_backend!(args.backend, |B, device| {
         if args.trace.is_some() {
@@ -100,6 +122,7 @@ pub fn run(args: EvalArgs) -> CliResult {
                 "run": args.run.display().to_string(),
                 "method": cfg.method_name(),
                 "env": cfg.env,
+                "task": cfg.task,
                 "dynamics": cfg.dynamics,
                 "step": step,
                 "iqm": score,
@@ -110,10 +133,14 @@ pub fn run(args: EvalArgs) -> CliResult {
         );
     } else {
         println!(
-            "{} on {} (K = {}), checkpoint of step {step}: IQM {score:.3}, mean {:.3} ± {:.3} \
-             over {} rollouts ({:?} memory)",
+            "{} on {}{} (K = {}), checkpoint of step {step}: IQM {score:.3}, mean {:.3} ± \
+             {:.3} over {} rollouts ({:?} memory)",
             cfg.method_name(),
             cfg.env,
+            cfg.task
+                .as_ref()
+                .map(|t| format!(" / {t}"))
+                .unwrap_or_default(),
             cfg.dynamics,
             ms.mean,
             ms.std,
@@ -122,4 +149,39 @@ pub fn run(args: EvalArgs) -> CliResult {
         );
     }
     Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(run: PathBuf, task: &str) -> EvalArgs {
+        EvalArgs {
+            run,
+            rollouts: Some(1),
+            dynamics: None,
+            task: Some(task.into()),
+            memory_mode: None,
+            z_labels: None,
+            index: 0,
+            trace: None,
+            json: true,
+            backend: BackendKind::Ndarray,
+        }
+    }
+
+    #[test]
+    fn task_override_refuses_another_task_for_td3() {
+        let dir = std::env::temp_dir().join(format!("fpmem-eval-task-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let td3 =
+            "agent = \"td3\"\nenv = \"walker-occluded\"\ntask = \"stand\"\nmemory = \"gru\"\n";
+        std::fs::write(dir.join("config.toml"), td3).unwrap();
+        let other = run(args(dir.clone(), "walk")).unwrap_err().to_string();
+        // Its own task passes the check (and fails later: this run has no checkpoint).
+        let own = run(args(dir.clone(), "stand")).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(other.contains("not zero-shot"), "{other}");
+        assert!(own.contains("no checkpoint"), "{own}");
+    }
 }
