@@ -4,8 +4,11 @@
 //! always; with `--features wgpu` also on Burn's CubeCL random kernels (the ones CUDA runs),
 //! over WGPU/llvmpipe.
 
+mod common;
+
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
+use common::{corr, mean, var};
 
 fn values<B: Backend>(t: Tensor<B, 2>) -> Vec<f64> {
     t.into_data()
@@ -14,27 +17,6 @@ fn values<B: Backend>(t: Tensor<B, 2>) -> Vec<f64> {
         .into_iter()
         .map(f64::from)
         .collect()
-}
-
-fn mean(x: &[f64]) -> f64 {
-    x.iter().sum::<f64>() / x.len() as f64
-}
-
-fn var(x: &[f64]) -> f64 {
-    let m = mean(x);
-    x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64
-}
-
-/// Pearson correlation of two equally long samples.
-fn corr(a: &[f64], b: &[f64]) -> f64 {
-    let (ma, mb) = (mean(a), mean(b));
-    let cov = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - ma) * (y - mb))
-        .sum::<f64>()
-        / a.len() as f64;
-    cov / (var(a) * var(b)).sqrt()
 }
 
 /// `n × d` standard normals and `n` uniforms, as the FB update draws them each step.

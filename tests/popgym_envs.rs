@@ -2,6 +2,9 @@
 //! distributions, decks, episode-level facts, dynamics contexts, the checker, replay, and clear
 //! errors on bad input.
 
+mod common;
+
+use common::{corr, mean, std};
 use fpmem::Error;
 use fpmem::envs::numpy_rng::NumpyRng;
 use fpmem::envs::replay::{ReplayInput, replay};
@@ -32,26 +35,6 @@ fn ks_statistic(mut xs: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
             (f - i as f64 / n).abs().max(((i + 1) as f64 / n - f).abs())
         })
         .fold(0.0, f64::max)
-}
-
-fn mean(xs: &[f64]) -> f64 {
-    xs.iter().sum::<f64>() / xs.len() as f64
-}
-
-fn std(xs: &[f64]) -> f64 {
-    let m = mean(xs);
-    (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt()
-}
-
-fn corr(a: &[f64], b: &[f64]) -> f64 {
-    let (ma, mb) = (mean(a), mean(b));
-    let cov = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - ma) * (y - mb))
-        .sum::<f64>()
-        / a.len() as f64;
-    cov / (std(a) * std(b))
 }
 
 #[test]
