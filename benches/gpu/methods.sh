@@ -7,13 +7,7 @@
 # CUDA builds; writes $OUT/bench_update.jsonl (markers say which binary), torch_update.jsonl.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-300}" ]; }
-b() {
-  left || return 0
-  local f=$1 secs=$2; shift 2
-  log "bench update $* ($f)"
-  env ${BENV:-} timeout "$secs" "$f" bench update --backend cuda --warmup 2 --steps 5 "$@" \
-      >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"
-}
+b() { left || return 0; F=$1 bench_update "${@:2}"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 if [ -n "${BASE:-}" ]; then
   mark "base: $BASE/fpmem ${BASE_ENV:-}"

@@ -6,7 +6,7 @@
 # Expects the stripped no-autotune CUDA binary `fpmem` in $BIN (see kernels.sh); writes to $OUT.
 source "$(dirname "$0")/setup.sh"
 F="$BIN/fpmem"
-b() { log "bench update ${*:2}"; timeout "$1" "$F" bench update --backend cuda --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"; }
+b() { bench_update "$@"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 log "selftest fused-gru (persistent kernels), generated CUDA sources logged"
 [ -f cubecl.toml ] && mv cubecl.toml cubecl.toml.saved

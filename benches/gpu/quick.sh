@@ -11,8 +11,7 @@ b() {
   left || return 0
   local env_=$1; shift
   mark "${env_:-default}"
-  env $env_ timeout 45 "$BIN/fpmem" bench update --backend cuda --warmup 2 --steps 5 "$@" \
-      >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"
+  BENV=$env_ bench_update 45 "$@"
 }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 log "selftest fused-gru (tile, TF32), fused-optim"

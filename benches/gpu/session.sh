@@ -13,7 +13,7 @@ F="$BIN/fpmem"
 # Steps start only while the call has time left ($BUDGET seconds, default 470), so that the
 # results are packed (at most 8 files come back from a call) before the device tool's limit.
 left() { [ "$SECONDS" -lt "${BUDGET:-470}" ]; }
-b() { left || return 0; log "bench update ${*:2}"; timeout "$1" "$F" bench update --backend cuda --warmup 2 --steps 5 "${@:2}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"; }
+b() { left || return 0; bench_update "$@"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 # With $BASE (a folder holding an older `fpmem`), FB-GRU L = 32 with it first, then with $BIN's,
 # side by side on the same warm machine; markers in bench_update.jsonl say which is which.

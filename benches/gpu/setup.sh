@@ -13,6 +13,18 @@ log() { echo "== $(date -u +%T) $*" | tee -a "$OUT/log.txt"; }
 # `mark TEXT`: a `{"marker": TEXT}` line in $OUT/bench_update.jsonl (which binary or setting
 # the following `bench update` lines belong to).
 mark() { echo "{\"marker\": \"$*\"}" >> "$OUT/bench_update.jsonl"; }
+# `bench_update SECONDS ARGS...`: one `fpmem bench update --backend cuda --warmup 2 --steps 5
+# ARGS` killed after SECONDS, with the binary $F (default $BIN/fpmem) and the settings $BENV
+# (e.g. `FPMEM_GRU_TILE=on`) in its environment; its JSON line goes to $OUT/bench_update.jsonl,
+# its stderr and exit status to $OUT/bench_update.err.
+bench_update() {
+  local secs=$1; shift
+  local f=${F:-$BIN/fpmem}
+  log "bench update $* ($f${BENV:+, $BENV})"
+  env ${BENV:-} timeout "$secs" "$f" bench update --backend cuda --warmup 2 --steps 5 "$@" \
+      >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
+  echo "rc $? $*" >> "$OUT/bench_update.err"
+}
 NCU=${NCU:-ncu}
 command -v "$NCU" > /dev/null || NCU=$(ls /opt/nvidia/nsight-compute/*/ncu /usr/local/cuda/bin/ncu 2>/dev/null | head -1)
 # `ncu_times SECONDS COMMAND...`: COMMAND under ncu, killed after SECONDS.

@@ -14,10 +14,7 @@ left() { [ "$SECONDS" -lt "${BUDGET:-300}" ]; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader >> "$OUT/machine.txt" 2>&1
 for spec in ${CASES:-fb-gru:32 fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack:4 td3-gru:32}; do
   left || break
-  log "bench update ${spec}"
-  timeout 45 "$BIN/fpmem" bench update --backend cuda --warmup 2 --steps 5 --agent "${spec%%:*}" \
-      --window "${spec##*:}" >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"
-  echo "rc $? ${spec}" >> "$OUT/bench_update.err"
+  bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
 done
 if left; then
   log "torch reference (update)"

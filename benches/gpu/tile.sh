@@ -11,13 +11,7 @@
 # selftest_*.txt, ops.jsonl, criterion*.txt, torch_memory.jsonl, torch_update.jsonl.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-420}" ]; }
-b() {
-  left || return 0
-  local secs=$1; shift
-  log "bench update $* (${BENV:-default})"
-  env ${BENV:-} timeout "$secs" "$BIN/fpmem" bench update --backend cuda --warmup 2 --steps 5 "$@" \
-      >> "$OUT/bench_update.jsonl" 2>> "$OUT/bench_update.err"; echo "rc $?" >> "$OUT/bench_update.err"
-}
+b() { left || return 0; bench_update "$@"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 log "selftest precise-matmul"
 timeout 90 "$BIN/fpmem" selftest --backend cuda --only precise-matmul > "$OUT/selftest_matmul.txt" 2>&1
