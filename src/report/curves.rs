@@ -134,12 +134,12 @@ fn font_candidates() -> Vec<PathBuf> {
             out.push(p);
         }
     }
+    let home = std::env::var_os("HOME").map(PathBuf::from);
     let mut roots = vec![
         PathBuf::from("/usr/share/fonts"),
         PathBuf::from("/usr/local/share/fonts"),
     ];
-    if let Some(home) = std::env::var_os("HOME") {
-        let home = PathBuf::from(home);
+    if let Some(home) = &home {
         roots.push(home.join(".local/share/fonts"));
         roots.push(home.join(".fonts"));
     }
@@ -172,8 +172,8 @@ fn font_candidates() -> Vec<PathBuf> {
             prefixes.push(PathBuf::from(p));
         }
     }
-    if let Some(home) = std::env::var_os("HOME") {
-        prefixes.push(PathBuf::from(home).join(".local"));
+    if let Some(home) = &home {
+        prefixes.push(home.join(".local"));
     }
     out.extend(matplotlib_fonts(&prefixes));
     out
