@@ -77,7 +77,8 @@ pub const SPLIT_ROWS: usize = 4096;
 /// the bias through [`add_to_rows`]. Same function as `layer.forward(x)` (up to the order of
 /// f32 additions), same parameters and record.
 ///
-/// - `R < SPLIT_ROWS`, or TF32 off: the product `[R, in] × [in, out]` through
+/// - `R < SPLIT_ROWS`, TF32 off, or cuBLAS running the products ([`crate::matmul::uses_cublas`]:
+///   its kernels split a long reduction themselves): the product `[R, in] × [in, out]` through
 ///   [`crate::matmul::matmul`] (so the kernel `FPMEM_MATMUL` selects, or full f32, applies).
 /// - `R ≥ SPLIT_ROWS` (the `L · N` tokens of a sequence batch): the product of
 ///   `[S, R / S, in]` with the weight broadcast over the `S = row_blocks(R)` blocks. The
@@ -96,7 +97,11 @@ pub fn linear<B: Backend, const D: usize>(
     let w = layer.weight.val();
     let d_out = w.dims()[1];
     let s = row_blocks(rows);
-    let y = if rows >= SPLIT_ROWS && s > 1 && crate::matmul::tf32() {
+    let y = if rows >= SPLIT_ROWS
+        && s > 1
+        && crate::matmul::tf32()
+        && !crate::matmul::uses_cublas::<B>()
+    {
         x.reshape([s, rows / s, d_in])
             .matmul(w.unsqueeze_dim::<3>(0))
             .reshape([rows, d_out])

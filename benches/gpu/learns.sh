@@ -3,8 +3,8 @@
 # learns"; RESULTS.md's GPU walker run and the CartPole checks of BENCHMARKS.md had the CUDA FB-GRU
 # runs lower.) The reduced POPGym experiment on StatelessCartPoleHard, FB-GRU, seeds $SEEDS
 # (default 0–7), side by side on one machine: ndarray on cores $NDCORES (default 4..; all its
-# runs at once, $NJOBS in parallel), and on cores $CUDACORES (default 0–3) three CUDA variants
-# one after another — the default, `FPMEM_TF32=off` (the memory model's own products in full
+# runs at once, $NJOBS in parallel), and on cores $CUDACORES (default 0–3) four CUDA variants
+# one after another — the default, `FPMEM_MATMUL=cublas` (cuBLAS products), `FPMEM_TF32=off` (the memory model's own products in full
 # f32: the GRU's hidden-side products, forward and backward; `Linear` layers stay TF32, see
 # `src/matmul/mod.rs`) and `FPMEM_GRU_KERNEL=generic` (Burn's ops for the GRU loop in place of
 # the fused kernels) — each with its runs one at a time ($CJOBS, default 1: on 2026-12-15 six
@@ -28,6 +28,7 @@ timeout "${SECS:-170}" taskset -c "${NDCORES:-4-$((N - 1))}" bash -c "exp ndarra
 (
   timeout "${SECS:-170}" taskset -c "${CUDACORES:-0-3}" bash -c '
     exp cuda-default cuda "${CJOBS:-1}" FPMEM_TF32=on
+    exp cuda-cublas cuda "${CJOBS:-1}" FPMEM_MATMUL=cublas
     exp cuda-f32 cuda "${CJOBS:-1}" FPMEM_TF32=off
     exp cuda-generic cuda "${CJOBS:-1}" FPMEM_GRU_KERNEL=generic'
 ) &

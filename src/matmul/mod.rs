@@ -48,6 +48,10 @@ use burn::tensor::backend::Backend;
 
 use crate::cube::Switch;
 
+#[cfg(feature = "cuda")]
+mod cublas;
+#[cfg_attr(not(feature = "cuda"), allow(dead_code))]
+mod gemm_plan;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod tile_kernel;
 
@@ -91,12 +95,17 @@ pub enum Kernel {
     DoubleTma,
     /// cubek `SimpleUnit`: f32 FMAs, no tensor cores (what TF32 off runs).
     Unit,
+    /// NVIDIA's cuBLAS (`cublasGemmStridedBatchedEx`, TF32 tensor cores, f32 accumulation) on
+    /// CubeCL's CUDA stream, on `--backend cuda` only (`cublas.rs`); where cuBLAS cannot run a
+    /// product (libraries not found, a layout it cannot read) `Tensor::matmul` does.
+    Cublas,
 }
 
 impl Kernel {
     /// Every kernel, in the order `fpmem bench ops` times them.
-    pub const ALL: [Kernel; 9] = [
+    pub const ALL: [Kernel; 10] = [
         Kernel::Burn,
+        Kernel::Cublas,
         Kernel::Tile,
         Kernel::SimpleCyclic,
         Kernel::DoubleCyclic,
@@ -119,6 +128,7 @@ impl Kernel {
             Kernel::SpecializedCyclic => "specialized-cyclic",
             Kernel::DoubleTma => "double-tma",
             Kernel::Unit => "unit",
+            Kernel::Cublas => "cublas",
         }
     }
 
@@ -151,6 +161,31 @@ pub fn kernel() -> Kernel {
         return k;
     }
     Kernel::ALL.get(i as usize).copied().unwrap_or(Kernel::Burn)
+}
+
+/// Whether [`matmul`] on backend `B` hands its products to cuBLAS: [`Kernel::Cublas`] selected,
+/// TF32 on, and `B` Burn's CubeCL CUDA backend (with or without autodiff). Products cuBLAS
+/// then cannot run still fall back to `Tensor::matmul`.
+pub fn uses_cublas<B: Backend>() -> bool {
+    #[cfg(feature = "cuda")]
+    {
+        use std::any::TypeId;
+        type Raw = crate::cube::CudaRaw;
+        let cuda = TypeId::of::<B>() == TypeId::of::<Raw>()
+            || TypeId::of::<B>() == TypeId::of::<burn::backend::Autodiff<Raw>>();
+        cuda && tf32() && kernel() == Kernel::Cublas
+    }
+    #[cfg(not(feature = "cuda"))]
+    false
+}
+
+/// How many products this process has run through cuBLAS ([`Kernel::Cublas`]; 0 in builds
+/// without the `cuda` feature).
+pub fn cublas_products() -> usize {
+    #[cfg(feature = "cuda")]
+    return cublas::products();
+    #[cfg(not(feature = "cuda"))]
+    0
 }
 
 /// Whether backend `B` has the full-f32 path (independent of [`tf32`]).
@@ -275,6 +310,12 @@ mod imp {
                     Strategy::SimpleUnit(Default::default())
                 }
                 (true, super::Kernel::Burn) => Strategy::Auto,
+                (true, super::Kernel::Cublas) => {
+                    if vendor_product::<R>(&a, &b, &out) {
+                        return out;
+                    }
+                    Strategy::Auto
+                }
                 (true, super::Kernel::Tile) => {
                     if tile_product::<R, F>(&a, &b, &out) {
                         return out;
@@ -318,6 +359,29 @@ mod imp {
             let d = t.meta.shape().num_dims();
             Self::float_swap_dims(t, d - 2, d - 1)
         }
+    }
+
+    /// `out = a·b` through cuBLAS when `R` is CUDA (`cublas.rs`); `false` — nothing launched —
+    /// on other runtimes or where cuBLAS cannot run the product.
+    #[allow(unused_variables)]
+    fn vendor_product<R: CubeRuntime>(
+        a: &CubeTensor<R>,
+        b: &CubeTensor<R>,
+        out: &CubeTensor<R>,
+    ) -> bool {
+        #[cfg(feature = "cuda")]
+        {
+            use cubecl::cuda::CudaRuntime;
+            use std::any::Any;
+            if let (Some(a), Some(b), Some(out)) = (
+                (a as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
+                (b as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
+                (out as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
+            ) {
+                return super::cublas::product(a, b, out);
+            }
+        }
+        false
     }
 
     /// Whether the runtime of `client` has TF32 `m16n16k8` tensor-core fragments (the tile
@@ -441,10 +505,11 @@ pub const TILE_TF32_TOL: f32 = 5e-3;
 /// `fpmem selftest`, name `precise-matmul`): for `[3, 17, 33] × [3, 33, 9]` (one partial tile)
 /// and `[2, 70, 100] × [2, 100, 130]` (partial tiles in every direction, several K steps), each
 /// with a dense and a transposed right operand, the outputs' and both gradients' largest
-/// difference to the f64 product (÷ max(1, max |reference|)) in three modes: `tf32` (Burn's
-/// product, reported, not judged), `f32` (TF32 off: judged at `tol`) and `tile`
+/// difference to the f64 product (÷ max(1, max |reference|)) in four modes: `tf32` (Burn's
+/// product, reported, not judged), `f32` (TF32 off: judged at `tol`), `tile`
 /// ([`Kernel::Tile`] with TF32 on: judged at [`TILE_TF32_TOL`]; on runtimes without tensor
-/// cores it computes in f32). Empty when `B` has no full-f32 path.
+/// cores it computes in f32) and `cublas` ([`Kernel::Cublas`], judged at [`TILE_TF32_TOL`]; on
+/// CUDA also that all three products went to cuBLAS, elsewhere it is Burn's product). Empty when `B` has no full-f32 path.
 ///
 /// # Errors
 /// None today; `Result` for symmetry with the other conformance checks.
@@ -515,13 +580,14 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
         );
         let b_dense = to_tensor(hb.clone(), [bt, k, p]);
         for (name, transposed) in [("dense", false), ("transposed-rhs", true)] {
-            for mode in ["tf32", "f32", "tile"] {
+            for mode in ["tf32", "f32", "tile", "cublas"] {
                 set_tf32(mode != "f32");
-                set_kernel(if mode == "tile" {
-                    Kernel::Tile
-                } else {
-                    Kernel::Burn
+                set_kernel(match mode {
+                    "tile" => Kernel::Tile,
+                    "cublas" => Kernel::Cublas,
+                    _ => Kernel::Burn,
                 });
+                let queued = cublas_products();
                 let ai = a.clone().detach().require_grad();
                 let bi = if transposed {
                     b_t.clone().detach().require_grad()
@@ -549,9 +615,20 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
                 // With Burn's TF32 product the differences are reported, not judged.
                 let tol = match mode {
                     "tf32" => f32::INFINITY,
-                    "tile" => TILE_TF32_TOL.max(tol),
+                    "tile" | "cublas" => TILE_TF32_TOL.max(tol),
                     _ => tol,
                 };
+                if mode == "cublas" && uses_cublas::<B>() {
+                    // On CUDA the product and both gradients must have gone to cuBLAS.
+                    let ran = cublas_products() - queued;
+                    out.push(CheckReport::verdict(
+                        "cublas_ran",
+                        &group,
+                        ran >= 3,
+                        0.0,
+                        format!("{ran} of 3 products through cuBLAS"),
+                    ));
+                }
                 out.push(CheckReport::diff(
                     "vs_f64/outputs",
                     &group,

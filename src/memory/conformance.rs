@@ -67,7 +67,13 @@ impl CheckReport {
         }
     }
 
-    fn verdict(check: &str, model: &str, passed: bool, tolerance: f32, detail: String) -> Self {
+    pub(crate) fn verdict(
+        check: &str,
+        model: &str,
+        passed: bool,
+        tolerance: f32,
+        detail: String,
+    ) -> Self {
         CheckReport {
             check: check.into(),
             model: model.into(),
