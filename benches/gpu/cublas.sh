@@ -3,9 +3,10 @@
 # kernel) in one call on one warm machine. First `fpmem selftest --only precise-matmul,fused-gru
 # --tf32` with cuBLAS selected (the products against the host's f64 ones, that all three
 # products of each case went to cuBLAS, and the fused GRU ≡ the generic one), then the learning
-# step of FB-GRU L = 32 alternately without and with cuBLAS ($ROUNDS rounds, default 2), then
-# each of $CASES (default: every other method) without and with it, and, if `memory-bench` is in
-# $BIN, the criterion GRU at [512, L, 512] both ways. Steps start only while the call has time
+# step of FB-GRU L = 32 alternately without and with cuBLAS ($ROUNDS rounds, default 2), then,
+# if `memory-bench` is in $BIN, the criterion GRU at [512, L, 512] both ways and cuDNN's GRU at
+# the same shapes (`benches/torch_reference/memory.py`), then each of $CASES (default: every
+# other method) without and with cuBLAS. Steps start only while the call has time
 # left ($BUDGET seconds from the script's start, default 420). Results in $OUT/cublas.tgz.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-420}" ]; }
@@ -22,6 +23,20 @@ for round in $(seq "${ROUNDS:-2}"); do
     BENV=$benv bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
   done
 done
+if [ -x "$BIN/memory-bench" ]; then
+  for benv in "" FPMEM_MATMUL=cublas; do
+    left || break
+    name=${benv:+cublas}
+    log "criterion GRU ${name:=default}"
+    env $benv FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=${CRIT_SECONDS:-1} timeout ${CRIT_SECS:-75} \
+        "$BIN/memory-bench" --bench --noplot cuda > "$OUT/criterion-$name.txt" 2>&1
+  done
+  if left; then
+    log "torch reference (GRU)"
+    timeout 60 python3 benches/torch_reference/memory.py --lens 32 64 --models gru \
+        > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
+  fi
+fi
 for spec in ${CASES:-fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack:4 td3-gru:32}; do
   for benv in "" FPMEM_MATMUL=cublas; do
     left || break
@@ -29,15 +44,6 @@ for spec in ${CASES:-fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack
     BENV=$benv bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
   done
 done
-if [ -x "$BIN/memory-bench" ]; then
-  for benv in "" FPMEM_MATMUL=cublas; do
-    left || break
-    name=${benv:+cublas}
-    log "criterion GRU ${name:=default}"
-    env $benv FPMEM_BENCH_KINDS=gru FPMEM_BENCH_CUDA=cuda FPMEM_BENCH_SECONDS=2 timeout 90 \
-        "$BIN/memory-bench" --bench --noplot cuda > "$OUT/criterion-$name.txt" 2>&1
-  done
-fi
 log done
 ( cd "$OUT" && files=$(ls | grep -v -e '^log.txt$' -e '\.tgz$') && tar czf cublas.tgz $files \
     && rm -f $files )
