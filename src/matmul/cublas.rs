@@ -21,7 +21,10 @@
 //! CUPTI taken by a profiler (Nsight Compute), operands that are not f32 or whose layout has no
 //! unit stride in either of the last two dimensions, sizes beyond cuBLAS's 32-bit arguments, or
 //! a cuBLAS call that failed earlier — [`product`] returns `false` and the caller runs CubeCL's
-//! kernel instead; the reason is printed once on standard error.
+//! kernel instead; the reason is printed once on standard error. A cuBLAS call runs after
+//! [`product`] has returned, so the product of a call that fails is lost (its output holds
+//! whatever the buffer held); only the products after it fall back. `fpmem selftest
+//! --tf32 --only precise-matmul` with `FPMEM_MATMUL=cublas` checks the path on a GPU.
 //!
 //! Decision: this is selected with `FPMEM_MATMUL=cublas` (or
 //! [`super::set_kernel`]`(Kernel::Cublas)`); TF32 off (`FPMEM_TF32=off`) still runs cubek's
@@ -65,7 +68,7 @@ fn give_up(why: &str) {
 }
 
 /// Whether `libcublas` and `libcupti` load (checked once).
-fn libraries() -> bool {
+pub(crate) fn libraries() -> bool {
     static PRESENT: OnceLock<bool> = OnceLock::new();
     *PRESENT.get_or_init(|| {
         // SAFETY: these only try to open the shared libraries.

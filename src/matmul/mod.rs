@@ -188,6 +188,15 @@ pub fn cublas_products() -> usize {
     0
 }
 
+/// Whether `libcublas` and `libcupti` can be opened ([`Kernel::Cublas`] needs both; `false` in
+/// builds without the `cuda` feature).
+pub fn cublas_libraries() -> bool {
+    #[cfg(feature = "cuda")]
+    return cublas::libraries();
+    #[cfg(not(feature = "cuda"))]
+    false
+}
+
 /// Whether backend `B` has the full-f32 path (independent of [`tf32`]).
 pub fn available<B: Backend>() -> bool {
     crate::cube::is_raw_cube::<B>()
@@ -619,14 +628,20 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
                     _ => tol,
                 };
                 if mode == "cublas" && uses_cublas::<B>() {
-                    // On CUDA the product and both gradients must have gone to cuBLAS.
+                    // On CUDA the product and both gradients must have gone to cuBLAS, unless
+                    // its libraries are not there (then Burn's product ran, as documented).
                     let ran = cublas_products() - queued;
+                    let present = cublas_libraries();
                     out.push(CheckReport::verdict(
                         "cublas_ran",
                         &group,
-                        ran >= 3,
+                        ran >= 3 || !present,
                         0.0,
-                        format!("{ran} of 3 products through cuBLAS"),
+                        if present {
+                            format!("{ran} of 3 products through cuBLAS")
+                        } else {
+                            "libcublas or libcupti not found: Burn's product ran".into()
+                        },
                     ));
                 }
                 out.push(CheckReport::diff(
