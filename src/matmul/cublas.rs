@@ -137,7 +137,10 @@ fn discover(tensor: &CubeTensor<CudaRuntime>) -> Option<usize> {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let client = tensor.client.clone();
     // Everything queued so far is launched before the subscription starts.
-    cubecl::future::block_on(client.sync()).ok()?;
+    if cubecl::future::block_on(client.sync()).is_err() {
+        give_up("the CUDA stream could not be synchronised before the marker launch");
+        return None;
+    }
     SEEN.store(0, Ordering::SeqCst);
     let mut subscriber: cp::CUpti_SubscriberHandle = std::ptr::null_mut();
     // SAFETY: CUPTI's callback API with a callback that only reads its arguments.
