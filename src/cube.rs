@@ -61,6 +61,21 @@ pub(crate) type CudaRaw = burn_cubecl::CubeBackend<cubecl::cuda::CudaRuntime, f3
 #[cfg(feature = "wgpu")]
 pub(crate) type WgpuRaw = burn_cubecl::CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
 
+/// Whether `B` is [`CudaRaw`], with or without `Autodiff` (always `false` in builds without
+/// `cuda`, where `B` goes unused).
+#[allow(clippy::extra_unused_type_parameters)]
+pub(crate) fn is_cuda_raw<B: Backend>() -> bool {
+    #[cfg(feature = "cuda")]
+    {
+        use burn::backend::Autodiff;
+        use std::any::TypeId;
+        TypeId::of::<B>() == TypeId::of::<CudaRaw>()
+            || TypeId::of::<B>() == TypeId::of::<Autodiff<CudaRaw>>()
+    }
+    #[cfg(not(feature = "cuda"))]
+    false
+}
+
 /// Whether `B` is one of the raw CubeCL backends above, with or without `Autodiff` (always
 /// `false` in builds without `cuda` and `wgpu`, where `B` goes unused).
 #[allow(clippy::extra_unused_type_parameters)]
@@ -69,10 +84,7 @@ pub(crate) fn is_raw_cube<B: Backend>() -> bool {
     use burn::backend::Autodiff;
     #[allow(unused_imports)]
     use std::any::TypeId;
-    #[cfg(feature = "cuda")]
-    if TypeId::of::<B>() == TypeId::of::<CudaRaw>()
-        || TypeId::of::<B>() == TypeId::of::<Autodiff<CudaRaw>>()
-    {
+    if is_cuda_raw::<B>() {
         return true;
     }
     #[cfg(feature = "wgpu")]

@@ -252,14 +252,10 @@ pub(crate) fn product(
     {
         return false;
     }
-    let dims = |t: &CubeTensor<CudaRuntime>| {
-        (
-            t.meta.shape().iter().copied().collect::<Vec<usize>>(),
-            t.meta.strides().iter().copied().collect::<Vec<usize>>(),
-        )
-    };
-    let (da, db, dc) = (dims(a), dims(b), dims(out));
-    let Some(plan) = plan((&da.0, &da.1), (&db.0, &db.1), (&dc.0, &dc.1)) else {
+    fn layout(t: &CubeTensor<CudaRuntime>) -> (&[usize], &[usize]) {
+        (&t.meta.shape()[..], &t.meta.strides()[..])
+    }
+    let Some(plan) = plan(layout(a), layout(b), layout(out)) else {
         return false;
     };
     let Some(stream) = stream_of(out) else {

@@ -167,16 +167,7 @@ pub fn kernel() -> Kernel {
 /// TF32 on, and `B` Burn's CubeCL CUDA backend (with or without autodiff). Products cuBLAS
 /// then cannot run still fall back to `Tensor::matmul`.
 pub fn uses_cublas<B: Backend>() -> bool {
-    #[cfg(feature = "cuda")]
-    {
-        use std::any::TypeId;
-        type Raw = crate::cube::CudaRaw;
-        let cuda = TypeId::of::<B>() == TypeId::of::<Raw>()
-            || TypeId::of::<B>() == TypeId::of::<burn::backend::Autodiff<Raw>>();
-        cuda && tf32() && kernel() == Kernel::Cublas
-    }
-    #[cfg(not(feature = "cuda"))]
-    false
+    crate::cube::is_cuda_raw::<B>() && tf32() && kernel() == Kernel::Cublas
 }
 
 /// How many products this process has run through cuBLAS ([`Kernel::Cublas`]; 0 in builds
