@@ -164,10 +164,11 @@ pub fn kernel() -> Kernel {
 }
 
 /// Whether [`matmul`] on backend `B` hands its products to cuBLAS: [`Kernel::Cublas`] selected,
-/// TF32 on, and `B` Burn's CubeCL CUDA backend (with or without autodiff). Products cuBLAS
-/// then cannot run still fall back to `Tensor::matmul`.
+/// TF32 on, `B` Burn's CubeCL CUDA backend (with or without autodiff), and `libcublas` and
+/// `libcupti` loadable ([`cublas_libraries`]). Products cuBLAS then cannot run still fall back
+/// to `Tensor::matmul`.
 pub fn uses_cublas<B: Backend>() -> bool {
-    crate::cube::is_cuda_raw::<B>() && tf32() && kernel() == Kernel::Cublas
+    crate::cube::is_cuda_raw::<B>() && tf32() && kernel() == Kernel::Cublas && cublas_libraries()
 }
 
 /// How many products this process has run through cuBLAS ([`Kernel::Cublas`]; 0 in builds
@@ -619,20 +620,15 @@ pub fn check_precise<B: burn::tensor::backend::AutodiffBackend>(
                     _ => tol,
                 };
                 if mode == "cublas" && uses_cublas::<B>() {
-                    // On CUDA the product and both gradients must have gone to cuBLAS, unless
-                    // its libraries are not there (then Burn's product ran, as documented).
+                    // On CUDA with cuBLAS's libraries present, the product and both gradients
+                    // must have gone to cuBLAS.
                     let ran = cublas_products() - queued;
-                    let present = cublas_libraries();
                     out.push(CheckReport::verdict(
                         "cublas_ran",
                         &group,
-                        ran >= 3 || !present,
+                        ran >= 3,
                         0.0,
-                        if present {
-                            format!("{ran} of 3 products through cuBLAS")
-                        } else {
-                            "libcublas or libcupti not found: Burn's product ran".into()
-                        },
+                        format!("{ran} of 3 products through cuBLAS"),
                     ));
                 }
                 out.push(CheckReport::diff(
