@@ -91,6 +91,21 @@ pub fn linear<B: Backend, const D: usize>(
     layer: &burn::nn::Linear<B>,
     x: Tensor<B, D>,
 ) -> Tensor<B, D> {
+    let y = linear_product(layer, x);
+    match &layer.bias {
+        Some(b) => add_bias(y, b.val()),
+        None => y,
+    }
+}
+
+/// The product of [`linear`] without the bias: `x W` for `x: [..., in]` → `[..., out]` (the
+/// same product, split into row blocks from [`SPLIT_ROWS`] rows on). For the layers whose bias
+/// add is folded into the next operation's kernel (`fp::relu::linear_relu`,
+/// `fp::ln_tanh::linear_ln_tanh`).
+pub fn linear_product<B: Backend, const D: usize>(
+    layer: &burn::nn::Linear<B>,
+    x: Tensor<B, D>,
+) -> Tensor<B, D> {
     let dims = x.dims();
     let d_in = dims[D - 1];
     let rows = dims[..D - 1].iter().product::<usize>();
@@ -108,13 +123,18 @@ pub fn linear<B: Backend, const D: usize>(
     } else {
         crate::matmul::matmul(x.reshape([rows, d_in]), w)
     };
-    let y = match &layer.bias {
-        Some(b) => add_to_rows(y, b.val()),
-        None => y,
-    };
     let mut out = dims;
     out[D - 1] = d_out;
     y.reshape(out)
+}
+
+/// `x + b` with `b: [C]` added to every row of `x: [..., C]`, through [`add_to_rows`] over the
+/// flattened rows (so `b`'s gradient is a two-stage sum).
+pub fn add_bias<B: Backend, const D: usize>(x: Tensor<B, D>, b: Tensor<B, 1>) -> Tensor<B, D> {
+    let dims = x.dims();
+    let c = dims[D - 1];
+    let rows = dims[..D - 1].iter().product::<usize>();
+    add_to_rows(x.reshape([rows, c]), b).reshape(dims)
 }
 
 /// `LayerNorm(x)` over the last axis of `x: [..., W]` with `norm`'s `γ`, `β` and the given `ε`:

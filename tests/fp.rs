@@ -11,7 +11,8 @@ use fpmem::envs::{self, EnvOptions};
 use fpmem::fp::codec::IoCodec;
 use fpmem::fp::fb::{FbConfig, last, pairs, shift_in};
 use fpmem::fp::losses::{
-    diag_mean, fb_head_terms, fb_infer_z, hilp_infer_z, offdiag_mean, ortho_loss,
+    SquareMeans, diag_mean, fb_head_terms, fb_head_terms_with, fb_infer_z, hilp_infer_z,
+    offdiag_mean, ortho_loss, ortho_loss_with,
 };
 use fpmem::fp::polyak::polyak;
 use fpmem::fp::{Agent, FoundationPolicy};
@@ -49,6 +50,31 @@ fn fb_loss_terms_by_hand() {
     let terms = fb_head_terms(f, b, m_bar, gamma);
     assert!((scalar(terms.offdiag) - 0.5 * (0.25 + 1.0) / 2.0).abs() < 1e-6);
     assert!((scalar(terms.diag) - 1.5).abs() < 1e-6);
+}
+
+#[test]
+fn square_means_equal_the_plain_means_and_reject_other_sizes() {
+    let dev = Default::default();
+    let m = t2(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0], [3, 3]);
+    let w = SquareMeans::<B>::new(3, &dev);
+    // Off-diagonal (2 + 3 + 4 + 6 + 7 + 8) / 6 = 5, diagonal (1 + 5 + 10) / 3.
+    assert!((scalar(w.offdiag_mean(m.clone()).unwrap()) - 5.0).abs() < 1e-6);
+    assert!((scalar(w.diag_mean(m.clone()).unwrap()) - 16.0 / 3.0).abs() < 1e-6);
+    assert!(w.offdiag_mean(t2(&[1.0; 4], [2, 2])).is_err());
+    assert!(w.diag_mean(t2(&[1.0; 6], [3, 2])).is_err());
+
+    let f = t2(&[1.0, 0.5, -1.0, 2.0, 0.0, 1.0], [3, 2]);
+    let b = t2(&[0.5, 1.0, 1.0, -1.0, 2.0, 0.0], [3, 2]);
+    let gamma = t2(&[0.9, 0.5, 1.0], [3, 1]);
+    let plain = fb_head_terms(f.clone(), b.clone(), m.clone(), gamma.clone());
+    let with = fb_head_terms_with(&w, f.clone(), b.clone(), m.clone(), gamma.clone()).unwrap();
+    assert!((scalar(plain.offdiag) - scalar(with.offdiag)).abs() < 1e-6);
+    assert!((scalar(plain.diag) - scalar(with.diag)).abs() < 1e-6);
+    assert!((scalar(ortho_loss(b.clone())) - scalar(ortho_loss_with(&w, b).unwrap())).abs() < 1e-6);
+    // Four rows against weights for three: errors, not panics.
+    let b4 = t2(&[1.0; 8], [4, 2]);
+    assert!(ortho_loss_with(&w, b4.clone()).is_err());
+    assert!(fb_head_terms_with(&w, b4.clone(), b4, m, gamma).is_err());
 }
 
 #[test]

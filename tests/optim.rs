@@ -113,7 +113,11 @@ fn fused_ln_tanh_equals_generic_on_wgpu() {
     for r in &reports {
         println!("{r}");
     }
-    assert_eq!(reports.len(), 6, "three shapes × outputs, gradients");
+    assert_eq!(
+        reports.len(),
+        12,
+        "three shapes × outputs, gradients; the same with a Linear in front"
+    );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }
 
@@ -129,6 +133,10 @@ fn fused_relu_equals_burns_on_wgpu() {
     for r in &reports {
         println!("{r}");
     }
-    assert_eq!(reports.len(), 4, "two shapes × outputs, gradients");
+    assert_eq!(
+        reports.len(),
+        10,
+        "two shapes × outputs, gradients; then with a bias: outputs, dx, db"
+    );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }

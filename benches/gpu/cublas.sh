@@ -14,13 +14,20 @@ nvidia-smi --query-gpu=name,driver_version --format=csv,noheader >> "$OUT/machin
 echo "LD_LIBRARY_PATH=$LD_LIBRARY_PATH" >> "$OUT/machine.txt"
 log "selftest with cuBLAS"
 FPMEM_MATMUL=cublas timeout "${SELFTEST_SECS:-150}" "$BIN/fpmem" selftest --backend cuda \
-    --only precise-matmul,fused-gru --tf32 --tol 1e-3 > "$OUT/selftest.txt" 2>&1
+    --only "${SELFTEST_ONLY:-precise-matmul,fused-gru,fused-relu,fused-ln}" --tf32 --tol 1e-3 > "$OUT/selftest.txt" 2>&1
 echo "rc $?" >> "$OUT/selftest.txt"
+# $VARIANTS: the settings of the FB-GRU L = 32 rounds, space-separated: `default` is none, commas
+# join several (`FPMEM_MATMUL=cublas,FPMEM_FUSED_BIAS=off`), and a `bin=DIR:` prefix runs
+# DIR/fpmem instead of $BIN/fpmem (`bin=b2:default`: an older binary, side by side).
 for round in $(seq "${ROUNDS:-2}"); do
-  for benv in "" FPMEM_MATMUL=cublas; do
+  for v in ${VARIANTS:-default FPMEM_MATMUL=cublas}; do
     left || break
-    mark "round $round ${benv:-default}"
-    BENV=$benv bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
+    f=$BIN/fpmem
+    case $v in bin=*:*) f=${v%%:*}; f=${f#bin=}/fpmem; v=${v#*:} ;; esac
+    benv=${v//,/ }
+    [ "$benv" = default ] && benv=
+    mark "round $round $v ($f)"
+    F=$f BENV=$benv bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
   done
 done
 if [ -x "$BIN/memory-bench" ]; then

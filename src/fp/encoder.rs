@@ -3,7 +3,7 @@
 //! ReLU.
 
 use super::nets::{Pre, PreConfig};
-use super::relu::relu;
+use super::relu::linear_relu;
 use crate::Result;
 use crate::memory::{AnyMemory, AnyState, MemoryConfig, MemoryModel};
 use burn::config::Config;
@@ -71,7 +71,7 @@ impl<B: Backend> MemEnc<B> {
         let tokens = self.pre.forward(x);
         let state = self.core.init_state_at(first_step);
         let last = self.core.forward_sequence_last(tokens, state)?;
-        Ok(relu(self.out.forward(last)))
+        Ok(linear_relu(&self.out, last))
     }
 
     /// [`forward_window`](Self::forward_window) of the window `prefix ⊕ last`, computed as a
@@ -104,7 +104,7 @@ impl<B: Backend> MemEnc<B> {
     /// Advances the state by one token `x: [N, d_input]` and returns the embedding `[N, w]`.
     pub fn step(&self, x: Tensor<B, 2>, state: AnyState<B>) -> Result<(Tensor<B, 2>, AnyState<B>)> {
         let (y, state) = self.core.step(self.pre.forward(x), state)?;
-        Ok((relu(self.out.forward(y)), state))
+        Ok((linear_relu(&self.out, y), state))
     }
 
     /// Refreshes the core's buffers (σ-reparameterisation power iteration); once per update.

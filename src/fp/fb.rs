@@ -28,7 +28,9 @@
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
 
 use super::encoder::{MemEnc, MemEncConfig};
-use super::losses::{fb_head_terms, fb_infer_z, ortho_loss, sphere_normalize};
+use super::losses::{
+    SquareMeans, fb_head_terms_with, fb_infer_z, ortho_loss_with, sphere_normalize,
+};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
@@ -338,6 +340,7 @@ impl FbConfig {
             actor,
             device: device.clone(),
             rng: ChaCha8Rng::seed_from_u64(seed),
+            means: None,
         })
     }
 }
@@ -352,6 +355,8 @@ pub struct Fb<B: AutodiffBackend> {
     opt_actor: Option<Adam<B>>,
     device: B::Device,
     rng: ChaCha8Rng,
+    /// The loss means' weights for the last batch size (built once, not per update).
+    means: Option<SquareMeans<B>>,
 }
 
 /// `concat_lastdim(O, A)`: `[N, L, n_o] ⊕ [N, L, n_a] → [N, L, n_o + n_a]`.
@@ -509,10 +514,20 @@ impl<B: AutodiffBackend> Fb<B> {
             z.clone(),
         )?;
         let b = self.nets.b.forward(batch.next_goals.clone());
-        let t1 = fb_head_terms(f1, b.clone(), m_bar.clone(), batch.discounts.clone());
-        let t2 = fb_head_terms(f2, b.clone(), m_bar, batch.discounts.clone());
+        let means = match &self.means {
+            Some(m) if m.size() == n => m.clone(),
+            _ => self.means.insert(SquareMeans::new(n, &self.device)).clone(),
+        };
+        let t1 = fb_head_terms_with(
+            &means,
+            f1,
+            b.clone(),
+            m_bar.clone(),
+            batch.discounts.clone(),
+        )?;
+        let t2 = fb_head_terms_with(&means, f2, b.clone(), m_bar, batch.discounts.clone())?;
         let l_fb = t1.offdiag.clone() - t1.diag.clone() + t2.offdiag.clone() - t2.diag.clone();
-        let l_ortho = ortho_loss(b);
+        let l_ortho = ortho_loss_with(&means, b)?;
         let loss = l_fb.clone() + l_ortho.clone().mul_scalar(cfg.ortho_coef);
         profile::mark::<B>(&dev, "fb.forward");
         let grads = GradientsParams::from_grads(loss.backward(), &self.nets);

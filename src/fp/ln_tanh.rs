@@ -55,6 +55,34 @@ pub fn available<B: Backend>() -> bool {
 
 /// `tanh(norm(x))` for `x: [..., W]` (`W` = the norm's width), fused where available.
 pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>) -> Tensor<B, D> {
+    biased_ln_tanh(norm, x, None)
+}
+
+/// `tanh(norm(layer(x)))` for a Burn `Linear` on `x: [..., in]` ([`crate::rows::linear`]'s
+/// product): where the fused kernels are on (and `FPMEM_FUSED_BIAS`, see
+/// [`super::relu::set_bias_enabled`]), the layer's bias add is folded into the row kernel,
+/// forward and backward (the bias gradient is a third row of the column sums that already give
+/// `dγ` and `dβ`: no launch of its own), one launch fewer per `Pre` pass. Elsewhere
+/// `ln_tanh(norm, rows::linear(layer, x))`, the same function.
+pub fn linear_ln_tanh<B: Backend, const D: usize>(
+    layer: &burn::nn::Linear<B>,
+    norm: &LayerNorm<B>,
+    x: Tensor<B, D>,
+) -> Tensor<B, D> {
+    let y = crate::rows::linear_product(layer, x);
+    match &layer.bias {
+        Some(b) if super::relu::bias_enabled() => biased_ln_tanh(norm, y, Some(b.val())),
+        Some(b) => biased_ln_tanh(norm, crate::rows::add_bias(y, b.val()), None),
+        None => biased_ln_tanh(norm, y, None),
+    }
+}
+
+/// `tanh(norm(x + bias))` (`bias: [W]` on every row, or none), fused where available.
+fn biased_ln_tanh<B: Backend, const D: usize>(
+    norm: &LayerNorm<B>,
+    x: Tensor<B, D>,
+    bias: Option<Tensor<B, 1>>,
+) -> Tensor<B, D> {
     if enabled()
         && available::<B>()
         && let Some(beta) = &norm.beta
@@ -64,12 +92,16 @@ pub fn ln_tanh<B: Backend, const D: usize>(norm: &LayerNorm<B>, x: Tensor<B, D>)
         let rows = dims[..D - 1].iter().product::<usize>();
         let x2 = x.clone().reshape([rows, w]);
         #[cfg(any(feature = "cuda", feature = "wgpu"))]
-        if let Ok(y) = imp::dispatch((x2, norm.gamma.val(), beta.val())) {
+        if let Ok(y) = imp::dispatch((x2, bias.clone(), norm.gamma.val(), beta.val())) {
             return y.reshape(dims);
         }
         #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
         let _ = (x2, beta);
     }
+    let x = match bias {
+        Some(b) => crate::rows::add_bias(x, b),
+        None => x,
+    };
     tanh(crate::rows::layer_norm(norm, EPSILON, x))
 }
 
@@ -104,8 +136,13 @@ mod imp {
         )
     }
 
-    /// `x: [R, W]`, `gamma`, `beta: [W]`.
-    pub(super) type Inputs<B> = (Tensor<B, 2>, Tensor<B, 1>, Tensor<B, 1>);
+    /// `x: [R, W]`, a bias `[W]` (or none), `gamma`, `beta: [W]`.
+    pub(super) type Inputs<B> = (
+        Tensor<B, 2>,
+        Option<Tensor<B, 1>>,
+        Tensor<B, 1>,
+        Tensor<B, 1>,
+    );
 
     pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
         #[cfg(feature = "cuda")]
@@ -123,38 +160,52 @@ mod imp {
 
     /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
-        let inputs = match run_as::<_, Inputs<Raw>, _, Tensor<Raw, 2>>(inputs, |(x, g, b)| {
-            wrap(Raw::forward(prim(x), prim(g), prim(b)).0)
+        let inputs = match run_as::<_, Inputs<Raw>, _, Tensor<Raw, 2>>(inputs, |(x, q, g, b)| {
+            wrap(Raw::forward(prim(x), q.map(prim), prim(g), prim(b)).0)
         }) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
-        run_as::<_, Inputs<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 2>>(inputs, |(x, g, b)| {
-            wrap(autodiff_op::<Raw>(prim(x), prim(g), prim(b)))
+        run_as::<_, Inputs<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 2>>(inputs, |(x, q, g, b)| {
+            match q {
+                Some(q) => wrap(autodiff_biased_op::<Raw>(
+                    prim(x),
+                    prim(q),
+                    prim(g),
+                    prim(b),
+                )),
+                None => wrap(autodiff_op::<Raw>(prim(x), prim(g), prim(b))),
+            }
         })
     }
 
-    /// What the backward pass keeps: `x`, `gamma`, `y`, `mean`, `rstd`.
+    /// What the backward pass keeps: `x`, the bias (if any), `gamma`, `y`, `mean`, `rstd`.
     type State<B> = (
         FloatTensor<B>,
+        Option<FloatTensor<B>>,
         FloatTensor<B>,
         FloatTensor<B>,
         FloatTensor<B>,
         FloatTensor<B>,
     );
 
+    /// `dx`, `dgamma`, `dbeta` and the bias gradient (with a bias).
+    type Grads<B> = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        Option<FloatTensor<B>>,
+    );
+
     trait Fused: Backend {
         /// → (`y`, `mean`, `rstd`).
         fn forward(
             x: FloatTensor<Self>,
+            bias: Option<FloatTensor<Self>>,
             gamma: FloatTensor<Self>,
             beta: FloatTensor<Self>,
         ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-        /// → (`dx`, `dgamma`, `dbeta`).
-        fn backward(
-            state: State<Self>,
-            dy: FloatTensor<Self>,
-        ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+        fn backward(state: State<Self>, dy: FloatTensor<Self>) -> Grads<Self>;
     }
 
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
@@ -162,6 +213,7 @@ mod imp {
     {
         fn forward(
             x: CubeTensor<R>,
+            bias: Option<CubeTensor<R>>,
             gamma: CubeTensor<R>,
             beta: CubeTensor<R>,
         ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
@@ -173,11 +225,15 @@ mod imp {
             let rstd: CubeTensor<R> = prim(Tensor::<Self, 1>::empty([rows], &device));
             let client = x.client.clone();
             let (count, dim, units) = row_cubes(rows, w);
+            let biased = bias.is_some();
+            // Without a bias the kernel never reads its bias argument: β stands in.
+            let bias = bias.unwrap_or_else(|| beta.clone());
             ln_tanh_forward::launch::<F, R>(
                 &client,
                 count,
                 dim,
                 x.into_tensor_arg(),
+                bias.into_tensor_arg(),
                 gamma.into_tensor_arg(),
                 beta.into_tensor_arg(),
                 y.clone().into_tensor_arg(),
@@ -187,26 +243,32 @@ mod imp {
                 w,
                 EPSILON as f32,
                 units,
+                biased,
             );
             (y, mean, rstd)
         }
 
         fn backward(
-            (x, gamma, y, mean, rstd): State<Self>,
+            (x, bias, gamma, y, mean, rstd): State<Self>,
             dy: CubeTensor<R>,
-        ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
+        ) -> Grads<Self> {
             let xv: Tensor<Self, 2> = wrap(x.clone());
             let [rows, w] = xv.dims();
             let device = xv.device();
+            let biased = bias.is_some();
+            let k = if biased { 3 } else { 2 };
             let dx: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([rows, w], &device));
-            let parts: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([rows, 2, w], &device));
+            let parts: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([rows, k, w], &device));
             let client = x.client.clone();
             let (count, dim, units) = row_cubes(rows, w);
+            // Without a bias the kernel never reads its bias argument: γ stands in.
+            let bias = bias.unwrap_or_else(|| gamma.clone());
             ln_tanh_backward::launch::<F, R>(
                 &client,
                 count,
                 dim,
                 x.into_tensor_arg(),
+                bias.into_tensor_arg(),
                 gamma.into_tensor_arg(),
                 y.into_tensor_arg(),
                 mean.into_tensor_arg(),
@@ -217,12 +279,15 @@ mod imp {
                 rows,
                 w,
                 units,
+                biased,
             );
-            // [R, 2W] → [2W] in two stages (`rows::sum_rows`), then dγ = the first W, dβ the rest.
-            let sums = crate::rows::sum_rows(wrap::<Self, 3>(parts).reshape([rows, 2 * w]));
+            // [R, kW] → [kW] in two stages (`rows::sum_rows`), then dγ = the first W, dβ the
+            // next, the bias gradient the last (with a bias).
+            let sums = crate::rows::sum_rows(wrap::<Self, 3>(parts).reshape([rows, k * w]));
             let dgamma = sums.clone().narrow(0, 0, w);
-            let dbeta = sums.narrow(0, w, w);
-            (dx, prim(dgamma), prim(dbeta))
+            let dbeta = sums.clone().narrow(0, w, w);
+            let dbias = biased.then(|| prim(sums.narrow(0, 2 * w, w)));
+            (dx, prim(dgamma), prim(dbeta), dbias)
         }
     }
 
@@ -240,11 +305,82 @@ mod imp {
         ) {
             let [n_x, n_g, n_b] = ops.parents;
             let dy = grads.consume::<B>(&ops.node);
-            let (dx, dg, db) = B::backward(ops.state, dy);
+            let (dx, dg, db, _) = B::backward(ops.state, dy);
             for (node, grad) in [(n_x, dx), (n_g, dg), (n_b, db)] {
                 if let Some(node) = node {
                     grads.register::<B>(node.id, grad);
                 }
+            }
+        }
+    }
+
+    /// The backward step with a folded bias (parents `x`, bias, `γ`, `β`).
+    #[derive(Debug)]
+    struct BiasedLnTanhBackward;
+
+    impl<B: Fused> Backward<B, 4> for BiasedLnTanhBackward {
+        type State = State<B>;
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 4>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let [n_x, n_q, n_g, n_b] = ops.parents;
+            let dy = grads.consume::<B>(&ops.node);
+            let (dx, dg, db, dq) = B::backward(ops.state, dy);
+            let dq = dq.unwrap_or_else(|| unreachable!("a biased state gives a bias gradient"));
+            for (node, grad) in [(n_x, dx), (n_q, dq), (n_g, dg), (n_b, db)] {
+                if let Some(node) = node {
+                    grads.register::<B>(node.id, grad);
+                }
+            }
+        }
+    }
+
+    fn autodiff_biased_op<B: Fused>(
+        x: FloatTensor<Autodiff<B>>,
+        bias: FloatTensor<Autodiff<B>>,
+        gamma: FloatTensor<Autodiff<B>>,
+        beta: FloatTensor<Autodiff<B>>,
+    ) -> FloatTensor<Autodiff<B>> {
+        let nodes = [
+            x.node.clone(),
+            bias.node.clone(),
+            gamma.node.clone(),
+            beta.node.clone(),
+        ];
+        match BiasedLnTanhBackward
+            .prepare::<NoCheckpointing>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (y, mean, rstd) = B::forward(
+                    x.primitive.clone(),
+                    Some(bias.primitive.clone()),
+                    gamma.primitive.clone(),
+                    beta.primitive,
+                );
+                let state = (
+                    x.primitive,
+                    Some(bias.primitive),
+                    gamma.primitive,
+                    y.clone(),
+                    mean,
+                    rstd,
+                );
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, _, _) = B::forward(
+                    x.primitive,
+                    Some(bias.primitive),
+                    gamma.primitive,
+                    beta.primitive,
+                );
+                prep.finish(y)
             }
         }
     }
@@ -261,12 +397,19 @@ mod imp {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) =
-                    B::forward(x.primitive.clone(), gamma.primitive.clone(), beta.primitive);
-                prep.finish((x.primitive, gamma.primitive, y.clone(), mean, rstd), y)
+                let (y, mean, rstd) = B::forward(
+                    x.primitive.clone(),
+                    None,
+                    gamma.primitive.clone(),
+                    beta.primitive,
+                );
+                prep.finish(
+                    (x.primitive, None, gamma.primitive, y.clone(), mean, rstd),
+                    y,
+                )
             }
             OpsKind::UnTracked(prep) => {
-                let (y, _, _) = B::forward(x.primitive, gamma.primitive, beta.primitive);
+                let (y, _, _) = B::forward(x.primitive, None, gamma.primitive, beta.primitive);
                 prep.finish(y)
             }
         }
@@ -276,8 +419,9 @@ mod imp {
 /// The fused operation against the generic one on backend `B` (part of `fpmem selftest`, name
 /// `fused-ln`): outputs and the gradients of `x`, `γ`, `β` (each ÷ max(1, max |reference|)) for
 /// a `[3, 5, 7]` input (row-padded on CUDA; narrower than a cube), a `[40, 64]` one and a
-/// `[2, 3, 300]` one (a cube of 128 units, some with three columns and some with two). Empty when `B` has no fused
-/// kernels.
+/// `[2, 3, 300]` one (a cube of 128 units, some with three columns and some with two), then
+/// each with a `Linear(6 → W)` in front whose bias the kernels fold in ([`linear_ln_tanh`]:
+/// outputs and the gradients of `x`, `W`, `b`, `γ`, `β`). Empty when `B` has no fused kernels.
 ///
 /// # Errors
 /// None today; `Result` for symmetry with the other conformance checks.
@@ -348,6 +492,52 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             worst,
             tol,
             "x, γ, β, each ÷ max(1, max |grad|)".into(),
+        ));
+
+        // The same with a Linear(6 → W) in front, its bias folded into the kernels
+        // (`linear_ln_tanh`) against `ln_tanh(rows::linear(layer, x))`.
+        let layer = burn::nn::LinearConfig::new(6, w).init::<B>(device);
+        let rows: usize = dims[..dims.len() - 1].iter().product();
+        let xl = Tensor::<B, 2>::random([rows, 6], Distribution::Normal(0.0, 1.0), device);
+        let run = |fused: bool| {
+            set_enabled(fused);
+            let xi = Tensor::<B, 2>::from_inner(xl.clone().inner()).require_grad();
+            let y = linear_ln_tanh(&layer, &norm, xi.clone().reshape([1, rows, 6]));
+            let loss = (y.clone().reshape([n]) * dy.clone()).sum();
+            let g = loss.backward();
+            let grads = [
+                xi.grad(&g).map(|t| t.reshape([rows * 6])),
+                layer.weight.val().grad(&g).map(|t| t.reshape([6 * w])),
+                layer.bias.as_ref().and_then(|b| b.val().grad(&g)),
+                norm.gamma.val().grad(&g),
+                norm.beta.as_ref().and_then(|b| b.val().grad(&g)),
+            ];
+            (y.inner().reshape([n]), grads)
+        };
+        let (y_f, g_f) = run(true);
+        let (y_g, g_g) = run(false);
+        set_enabled(was);
+        let name = format!("linear-ln-tanh/{dims:?}");
+        out.push(CheckReport::diff(
+            "fused_vs_generic/outputs",
+            &name,
+            max_abs_diff(y_f, y_g),
+            tol,
+            "tanh(LayerNorm(x W + b))".into(),
+        ));
+        let mut worst = 0.0f32;
+        for (a, b) in g_f.into_iter().zip(g_g) {
+            worst = worst.max(match (a, b) {
+                (Some(a), Some(b)) => max_rel_diff(a, b),
+                _ => f32::INFINITY,
+            });
+        }
+        out.push(CheckReport::diff(
+            "fused_vs_generic/gradients",
+            &name,
+            worst,
+            tol,
+            "x, W, b, γ, β, each ÷ max(1, max |grad|)".into(),
         ));
     }
     Ok(out)

@@ -9,8 +9,12 @@
 //! per row, walking the row serially: uncoalesced reads and only `R` threads, slower on an H100
 //! than the ten to twenty stock launches it replaced.)
 //!
-//! Layouts: `x, y, dy, dx: [R, W]`, `gamma, beta: [W]`, `mean, rstd: [R]`,
-//! `parts: [R, 2, W]` (per row `u x̂` then `u`, whose sums over the rows are `dγ` and `dβ`).
+//! Layouts: `x, y, dy, dx: [R, W]`, `gamma, beta, bias: [W]`, `mean, rstd: [R]`,
+//! `parts: [R, 2, W]` (per row `u x̂` then `u`, whose sums over the rows are `dγ` and `dβ`), or
+//! `[R, 3, W]` with a bias (then `dx` as well, whose row sum is the bias gradient).
+//!
+//! With `biased` (comptime) the kernels normalise `x + bias` (the bias add of the `Linear`
+//! before the LayerNorm folded in; `bias` is read only then).
 
 use cubecl::prelude::*;
 
@@ -45,12 +49,29 @@ fn cube_sum<F: Float>(buf: &mut SharedMemory<F>, v: F) -> F {
     total
 }
 
+/// The LayerNorm's input at `x[at]`: `x[at] + bias[bat]` when `biased`, else `x[at]`.
+#[cube]
+fn input<F: Float>(
+    x: &Tensor<F>,
+    bias: &Tensor<F>,
+    at: usize,
+    bat: usize,
+    #[comptime] biased: bool,
+) -> F {
+    let mut v = x[at];
+    if biased {
+        v += bias[bat];
+    }
+    v
+}
+
 /// Forward: per row `μ = mean(x)`, `σ² = mean((x − μ)²)` (two passes, as Burn's
 /// `layer_norm`), `ρ = 1 / √(σ² + ε)`, `y = tanh((x − μ) ρ γ + β)`; saves `μ`, `ρ`.
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn ln_tanh_forward<F: Float>(
     x: &Tensor<F>,
+    bias: &Tensor<F>,
     gamma: &Tensor<F>,
     beta: &Tensor<F>,
     y: &mut Tensor<F>,
@@ -60,10 +81,12 @@ pub fn ln_tanh_forward<F: Float>(
     width: usize,
     eps: f32,
     #[comptime] units: usize,
+    #[comptime] biased: bool,
 ) {
     let mut buf = SharedMemory::<F>::new(units);
     let u = UNIT_POS as usize;
     let (xc, yc, gc, bc) = (x.stride(1), y.stride(1), gamma.stride(0), beta.stride(0));
+    let qc = bias.stride(0);
     let w = F::cast_from(width);
     let mut r = CUBE_POS;
     while r < rows {
@@ -71,14 +94,14 @@ pub fn ln_tanh_forward<F: Float>(
         let mut s = F::new(0.0);
         let mut j = u;
         while j < width {
-            s += x[xr + j * xc];
+            s += input::<F>(x, bias, xr + j * xc, j * qc, biased);
             j += units;
         }
         let mu = cube_sum::<F>(&mut buf, s) / w;
         let mut q = F::new(0.0);
         j = u;
         while j < width {
-            let c = x[xr + j * xc] - mu;
+            let c = input::<F>(x, bias, xr + j * xc, j * qc, biased) - mu;
             q += c * c;
             j += units;
         }
@@ -86,7 +109,8 @@ pub fn ln_tanh_forward<F: Float>(
         let yr = r * y.stride(0);
         j = u;
         while j < width {
-            let a = (x[xr + j * xc] - mu) * rho * gamma[j * gc] + beta[j * bc];
+            let a = (input::<F>(x, bias, xr + j * xc, j * qc, biased) - mu) * rho * gamma[j * gc]
+                + beta[j * bc];
             y[yr + j * yc] = F::tanh(a);
             j += units;
         }
@@ -100,11 +124,13 @@ pub fn ln_tanh_forward<F: Float>(
 
 /// Backward: with `u = dy (1 − y²)` (the gradient at the LayerNorm output), `x̂ = (x − μ) ρ`,
 /// `g = u γ`: `dx = ρ (g − mean(g) − x̂ mean(g x̂))`; writes `parts[r, 0, ·] = u x̂` and
-/// `parts[r, 1, ·] = u`, whose sums over the rows are `dγ` and `dβ`.
+/// `parts[r, 1, ·] = u`, whose sums over the rows are `dγ` and `dβ`, and with `biased`
+/// `parts[r, 2, ·] = dx` (its row sum is the bias gradient).
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn ln_tanh_backward<F: Float>(
     x: &Tensor<F>,
+    bias: &Tensor<F>,
     gamma: &Tensor<F>,
     y: &Tensor<F>,
     mean: &Tensor<F>,
@@ -115,12 +141,14 @@ pub fn ln_tanh_backward<F: Float>(
     rows: usize,
     width: usize,
     #[comptime] units: usize,
+    #[comptime] biased: bool,
 ) {
     let mut buf = SharedMemory::<F>::new(units);
     let u = UNIT_POS as usize;
     let one = F::new(1.0);
     let w = F::cast_from(width);
     let gc = gamma.stride(0);
+    let qc = bias.stride(0);
     let mut r = CUBE_POS;
     while r < rows {
         let mu = mean[r * mean.stride(0)];
@@ -133,7 +161,7 @@ pub fn ln_tanh_backward<F: Float>(
         while j < width {
             let yv = y[yr + j * y.stride(1)];
             let uu = dy[dyr + j * dy.stride(1)] * (one - yv * yv);
-            let xh = (x[xr + j * x.stride(1)] - mu) * rho;
+            let xh = (input::<F>(x, bias, xr + j * x.stride(1), j * qc, biased) - mu) * rho;
             let g = uu * gamma[j * gc];
             sg += g;
             sgx += g * xh;
@@ -147,9 +175,13 @@ pub fn ln_tanh_backward<F: Float>(
         j = u;
         while j < width {
             let uu = parts[pr + parts.stride(1) + j * parts.stride(2)];
-            let xh = (x[xr + j * x.stride(1)] - mu) * rho;
+            let xh = (input::<F>(x, bias, xr + j * x.stride(1), j * qc, biased) - mu) * rho;
             let g = uu * gamma[j * gc];
-            dx[dxr + j * dx.stride(1)] = rho * (g - mg - xh * mgx);
+            let d = rho * (g - mg - xh * mgx);
+            dx[dxr + j * dx.stride(1)] = d;
+            if biased {
+                parts[pr + 2 * parts.stride(1) + j * parts.stride(2)] = d;
+            }
             j += units;
         }
         r += CUBE_COUNT;

@@ -8,16 +8,90 @@ use burn::tensor::backend::Backend;
 /// Mean over the off-diagonal entries of a square matrix `m: [N, N]` (`N(N−1)` entries).
 pub fn offdiag_mean<B: Backend>(m: Tensor<B, 2>) -> Tensor<B, 1> {
     let [n, _] = m.dims();
-    let eye = Tensor::<B, 2>::eye(n, &m.device());
-    let off = eye.neg().add_scalar(1.0);
-    (m * off).sum().div_scalar((n * (n - 1)) as f64)
+    let w = SquareMeans::new(n, &m.device());
+    (m * w.offdiag).sum()
 }
 
 /// Mean of the diagonal of `m: [N, N]`.
 pub fn diag_mean<B: Backend>(m: Tensor<B, 2>) -> Tensor<B, 1> {
     let [n, _] = m.dims();
-    let eye = Tensor::<B, 2>::eye(n, &m.device());
-    (m * eye).sum().div_scalar(n as f64)
+    let w = SquareMeans::new(n, &m.device());
+    (m * w.diag).sum()
+}
+
+/// The weights of the two means over an `[N, N]` matrix that the FB losses take: `diag = I / N`
+/// and `offdiag = (1 − I) / (N(N−1))`, so that `mean_i M_ii = Σ M ⊙ diag` and
+/// `mean_{i≠j} M_ij = Σ M ⊙ offdiag` (one product and one sum each). Built once and reused
+/// ([`super::fb::Fb`] keeps one per batch size): on the CubeCL backends an identity matrix
+/// costs three launches and its complement two more, which each of the six means of an FB
+/// update used to pay (`scripts/launches.py`: 24 of an FB-GRU step's launches).
+///
+/// ```
+/// use burn::backend::NdArray;
+/// use burn::tensor::Tensor;
+/// use fpmem::fp::losses::SquareMeans;
+///
+/// let dev = Default::default();
+/// let m = Tensor::<NdArray, 2>::from_floats([[1.0, 2.0], [3.0, 4.0]], &dev);
+/// let w = SquareMeans::<NdArray>::new(2, &dev);
+/// assert_eq!(w.size(), 2);
+/// let off = w.offdiag_mean(m.clone()).unwrap().into_scalar(); // (2 + 3) / 2
+/// let diag = w.diag_mean(m).unwrap().into_scalar(); // (1 + 4) / 2
+/// assert_eq!((off, diag), (2.5, 2.5));
+/// ```
+#[derive(Debug, Clone)]
+pub struct SquareMeans<B: Backend> {
+    diag: Tensor<B, 2>,
+    offdiag: Tensor<B, 2>,
+    n: usize,
+}
+
+impl<B: Backend> SquareMeans<B> {
+    /// The weights for `[n, n]` matrices (`n ≥ 2`; for `n = 1` the off-diagonal weights are 0).
+    pub fn new(n: usize, device: &B::Device) -> Self {
+        let eye = Tensor::<B, 2>::eye(n, device);
+        let pairs = (n * n.saturating_sub(1)).max(1) as f64;
+        let offdiag = eye.clone().neg().add_scalar(1.0).div_scalar(pairs);
+        SquareMeans {
+            diag: eye.div_scalar(n.max(1) as f64),
+            offdiag,
+            n,
+        }
+    }
+
+    /// The `N` these weights are for.
+    pub fn size(&self) -> usize {
+        self.n
+    }
+
+    fn check(&self, m: &Tensor<B, 2>) -> Result<()> {
+        if m.dims() != [self.n, self.n] {
+            return Err(Error::Shape {
+                what: "square mean".into(),
+                expected: format!("[{}, {}]", self.n, self.n),
+                got: format!("{:?}", m.dims()),
+            });
+        }
+        Ok(())
+    }
+
+    /// `mean_{i≠j} m_ij` of `m: [N, N]`.
+    ///
+    /// # Errors
+    /// [`Error::Shape`] when `m` is not `[N, N]`.
+    pub fn offdiag_mean(&self, m: Tensor<B, 2>) -> Result<Tensor<B, 1>> {
+        self.check(&m)?;
+        Ok((m * self.offdiag.clone()).sum())
+    }
+
+    /// `mean_i m_ii` of `m: [N, N]`.
+    ///
+    /// # Errors
+    /// [`Error::Shape`] when `m` is not `[N, N]`.
+    pub fn diag_mean(&self, m: Tensor<B, 2>) -> Result<Tensor<B, 1>> {
+        self.check(&m)?;
+        Ok((m * self.diag.clone()).sum())
+    }
 }
 
 /// The parts of the FB loss of one head.
@@ -39,17 +113,70 @@ pub fn fb_head_terms<B: Backend>(
     gamma: Tensor<B, 2>,
 ) -> FbLossTerms<B> {
     let m = f.matmul(b.transpose());
+    let means = SquareMeans::new(m.dims()[0], &m.device());
+    head_terms(&means, m, m_target, gamma)
+}
+
+/// [`fb_head_terms`] with the means' weights given (built once, see [`SquareMeans`]).
+///
+/// # Errors
+/// [`Error::Shape`] when `F Bᵀ` is not `[N, N]` for the weights' `N`.
+pub fn fb_head_terms_with<B: Backend>(
+    means: &SquareMeans<B>,
+    f: Tensor<B, 2>,
+    b: Tensor<B, 2>,
+    m_target: Tensor<B, 2>,
+    gamma: Tensor<B, 2>,
+) -> Result<FbLossTerms<B>> {
+    let m = f.matmul(b.transpose());
+    means.check(&m)?;
+    Ok(head_terms(means, m, m_target, gamma))
+}
+
+/// `½ · mean_{i≠j} (M − γ M̄)²_ij` and `mean_i M_ii` of `m = F Bᵀ`.
+fn head_terms<B: Backend>(
+    means: &SquareMeans<B>,
+    m: Tensor<B, 2>,
+    m_target: Tensor<B, 2>,
+    gamma: Tensor<B, 2>,
+) -> FbLossTerms<B> {
     let diff = m.clone() - m_target * gamma;
     FbLossTerms {
-        offdiag: offdiag_mean(diff.powi_scalar(2)).mul_scalar(0.5),
-        diag: diag_mean(m),
+        offdiag: (diff.powi_scalar(2) * means.offdiag.clone())
+            .sum()
+            .mul_scalar(0.5),
+        diag: (m * means.diag.clone()).sum(),
     }
 }
 
 /// The orthonormality loss of B (§5.2): `mean_{i≠j} (B_iᵀB_j)² − 2·mean_i B_iᵀB_i`, `b: [N, d]`.
 pub fn ortho_loss<B: Backend>(b: Tensor<B, 2>) -> Tensor<B, 1> {
+    let means = SquareMeans::new(b.dims()[0], &b.device());
+    ortho(&means, b)
+}
+
+/// [`ortho_loss`] with the means' weights given (built once, see [`SquareMeans`]).
+///
+/// # Errors
+/// [`Error::Shape`] when `b` has not the weights' `N` rows.
+pub fn ortho_loss_with<B: Backend>(
+    means: &SquareMeans<B>,
+    b: Tensor<B, 2>,
+) -> Result<Tensor<B, 1>> {
+    if b.dims()[0] != means.n {
+        return Err(Error::Shape {
+            what: "orthonormality loss input".into(),
+            expected: format!("[{}, d]", means.n),
+            got: format!("{:?}", b.dims()),
+        });
+    }
+    Ok(ortho(means, b))
+}
+
+fn ortho<B: Backend>(means: &SquareMeans<B>, b: Tensor<B, 2>) -> Tensor<B, 1> {
     let cov = b.clone().matmul(b.transpose());
-    offdiag_mean(cov.clone().powi_scalar(2)) - diag_mean(cov).mul_scalar(2.0)
+    (cov.clone().powi_scalar(2) * means.offdiag.clone()).sum()
+        - (cov * means.diag.clone()).sum().mul_scalar(2.0)
 }
 
 /// Scales every row of `x: [N, d]` to norm `√d` (rows of norm below 1e-12 are divided by

@@ -3,7 +3,7 @@
 //! Initialisation: Burn's `Linear` default (Kaiming-uniform with gain 1/√3, i.e. weights and
 //! biases `U(±1/√fan_in)`) is PyTorch's default, which the authors used (§1); no orthogonal init.
 
-use super::relu::relu;
+use super::relu::linear_relu;
 use crate::rows::linear;
 use burn::config::Config;
 use burn::module::Module;
@@ -12,7 +12,7 @@ use burn::tensor::activation::tanh;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
 
-use super::ln_tanh::ln_tanh;
+use super::ln_tanh::linear_ln_tanh;
 use super::losses::sphere_normalize;
 use crate::optim::AdamConfig;
 
@@ -51,7 +51,7 @@ impl PreConfig {
 impl<B: Backend> Pre<B> {
     /// `[..., in] → [..., w]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        relu(linear(&self.l2, ln_tanh(&self.norm, linear(&self.l1, x))))
+        linear_relu(&self.l2, linear_ln_tanh(&self.l1, &self.norm, x))
     }
 }
 
@@ -93,7 +93,7 @@ impl HeadConfig {
 impl<B: Backend> Head<B> {
     /// `[N, in] → [N, out]`.
     pub fn forward(&self, x: Tensor<B, 2>) -> Tensor<B, 2> {
-        let y = linear(&self.l2, relu(linear(&self.l1, x)));
+        let y = linear(&self.l2, linear_relu(&self.l1, x));
         if self.tanh { tanh(y) } else { y }
     }
 }

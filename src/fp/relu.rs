@@ -43,6 +43,55 @@ pub fn available<B: Backend>() -> bool {
     crate::cube::is_raw_cube::<B>()
 }
 
+/// Turns the bias-folding kernel of [`bias_relu`] on or off for the whole process (default on,
+/// unless the environment has `FPMEM_FUSED_BIAS=generic` or `off`; it also needs the fused ReLU
+/// on). The same switch folds the bias into `tanh(LayerNorm(·))`
+/// ([`super::ln_tanh::linear_ln_tanh`]).
+pub fn set_bias_enabled(enabled: bool) {
+    BIAS_SWITCH.set(enabled);
+}
+
+/// Whether the bias-folding kernels are used (where the fused kernels are).
+pub fn bias_enabled() -> bool {
+    BIAS_SWITCH.get()
+}
+
+static BIAS_SWITCH: Switch = Switch::new("FPMEM_FUSED_BIAS");
+
+/// `relu(x + b)` with `b: [W]` added to every row of `x: [..., W]`: one launch forward where the
+/// fused kernels are on (the bias add of the `Linear` before it folded into the ReLU pass) and,
+/// backward, the fused ReLU's mask plus `b`'s gradient as the two-stage row sum of
+/// [`crate::rows::sum_rows`]. Elsewhere `relu(rows::add_bias(x, b))`, the same function.
+///
+/// Counted on WGPU (`scripts/launches.py`, CPU box, 2026-12-18, `--preset small`): with this
+/// and [`super::ln_tanh::linear_ln_tanh`] an FB-GRU (L = 32) learning step launches 35 kernels
+/// fewer (every `Pre`, `Head` and memory-encoder output layer folds its bias add). Not yet
+/// timed on a GPU.
+pub fn bias_relu<B: Backend, const D: usize>(x: Tensor<B, D>, b: Tensor<B, 1>) -> Tensor<B, D> {
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    let (x, b) = match enabled() && bias_enabled() && available::<B>() {
+        true => match imp::dispatch_bias((x, b)) {
+            Ok(y) => return y,
+            Err(back) => back,
+        },
+        false => (x, b),
+    };
+    relu(crate::rows::add_bias(x, b))
+}
+
+/// `relu(layer(x))` for a Burn `Linear` on `x: [..., in]` ([`crate::rows::linear`]'s product),
+/// the bias folded into the ReLU ([`bias_relu`]).
+pub fn linear_relu<B: Backend, const D: usize>(
+    layer: &burn::nn::Linear<B>,
+    x: Tensor<B, D>,
+) -> Tensor<B, D> {
+    let y = crate::rows::linear_product(layer, x);
+    match &layer.bias {
+        Some(b) => bias_relu(y, b.val()),
+        None => relu(y),
+    }
+}
+
 /// `max(x, 0)` element-wise (Burn's `relu`), fused where available.
 pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
@@ -58,7 +107,7 @@ pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
-    use super::super::relu_kernel::{relu_backward, relu_forward};
+    use super::super::relu_kernel::{bias_relu_forward, relu_backward, relu_forward};
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
@@ -91,6 +140,40 @@ mod imp {
         Err(x)
     }
 
+    /// `x: [..., W]` and a bias `b: [W]`.
+    pub(super) type Biased<B, const D: usize> = (Tensor<B, D>, Tensor<B, 1>);
+
+    pub(super) fn dispatch_bias<B: Backend, const D: usize>(
+        xb: Biased<B, D>,
+    ) -> Result<Tensor<B, D>, Biased<B, D>> {
+        #[cfg(feature = "cuda")]
+        let xb = match try_bias_on::<B, CudaRaw, D>(xb) {
+            Ok(y) => return Ok(y),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let xb = match try_bias_on::<B, WgpuRaw, D>(xb) {
+            Ok(y) => return Ok(y),
+            Err(back) => back,
+        };
+        Err(xb)
+    }
+
+    /// The biased operation when `B` is `Raw` or `Autodiff<Raw>`.
+    fn try_bias_on<B: Backend, Raw: Fused, const D: usize>(
+        xb: Biased<B, D>,
+    ) -> Result<Tensor<B, D>, Biased<B, D>> {
+        let xb = match run_as::<_, Biased<Raw, D>, _, Tensor<Raw, D>>(xb, |(x, b)| {
+            wrap(Raw::forward_bias(prim(x), prim(b)))
+        }) {
+            Ok(y) => return Ok(y),
+            Err(back) => back,
+        };
+        run_as::<_, Biased<Autodiff<Raw>, D>, _, Tensor<Autodiff<Raw>, D>>(xb, |(x, b)| {
+            wrap(autodiff_bias_op::<Raw>(prim(x), prim(b)))
+        })
+    }
+
     /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Fused, const D: usize>(
         x: Tensor<B, D>,
@@ -108,6 +191,8 @@ mod imp {
 
     trait Fused: Backend {
         fn forward(x: FloatTensor<Self>) -> FloatTensor<Self>;
+        /// `relu(x + b)`, `b` over the last axis.
+        fn forward_bias(x: FloatTensor<Self>, b: FloatTensor<Self>) -> FloatTensor<Self>;
         /// `dx` from the forward's output `y` and `dy`.
         fn backward(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
     }
@@ -133,6 +218,31 @@ mod imp {
                 x.into_tensor_arg(),
                 y.clone().into_tensor_arg(),
                 len,
+            );
+            y
+        }
+
+        fn forward_bias(x: CubeTensor<R>, b: CubeTensor<R>) -> CubeTensor<R> {
+            let shape = x.meta.shape().clone();
+            let len = shape.num_elements();
+            let width = shape[shape.num_dims() - 1];
+            let y = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
+                x.client.clone(),
+                x.device.clone(),
+                shape,
+                x.dtype,
+            );
+            let client = x.client.clone();
+            let (count, dim) = elementwise_dims(&client, len);
+            bias_relu_forward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                x.into_tensor_arg(),
+                b.into_tensor_arg(),
+                y.clone().into_tensor_arg(),
+                len,
+                width.max(1),
             );
             y
         }
@@ -181,6 +291,54 @@ mod imp {
         }
     }
 
+    #[derive(Debug)]
+    struct BiasReluBackward;
+
+    impl<B: Fused> Backward<B, 2> for BiasReluBackward {
+        type State = FloatTensor<B>;
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 2>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let [n_x, n_b] = ops.parents;
+            let dy = grads.consume::<B>(&ops.node);
+            let dx = B::backward(ops.state, dy);
+            if let Some(node) = n_b {
+                // db = Σ over every row of dx, in two stages.
+                use burn::tensor::{Shape, TensorMetadata};
+                let shape = dx.shape();
+                let w = shape[shape.num_dims() - 1].max(1);
+                let rows = shape.num_elements() / w;
+                let dx2 = B::float_reshape(dx.clone(), Shape::new([rows, w]));
+                let db = crate::rows::sum_rows(wrap::<B, 2>(dx2));
+                grads.register::<B>(node.id, prim(db));
+            }
+            if let Some(node) = n_x {
+                grads.register::<B>(node.id, dx);
+            }
+        }
+    }
+
+    fn autodiff_bias_op<B: Fused>(
+        x: FloatTensor<Autodiff<B>>,
+        b: FloatTensor<Autodiff<B>>,
+    ) -> FloatTensor<Autodiff<B>> {
+        match BiasReluBackward
+            .prepare::<NoCheckpointing>([x.node.clone(), b.node.clone()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let y = B::forward_bias(x.primitive, b.primitive);
+                prep.finish(y.clone(), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::forward_bias(x.primitive, b.primitive)),
+        }
+    }
+
     fn autodiff_op<B: Fused>(x: FloatTensor<Autodiff<B>>) -> FloatTensor<Autodiff<B>> {
         match ReluBackward
             .prepare::<NoCheckpointing>([x.node.clone()])
@@ -198,8 +356,9 @@ mod imp {
 
 /// The fused ReLU against Burn's on backend `B` (part of `fpmem selftest`, name
 /// `fused-relu`): outputs and input gradients for a `[3, 5, 7]` input (row-padded on CUDA, with
-/// exact zeros among the values) and a transposed `[40, 64]` view. Empty when `B` has no fused
-/// kernels.
+/// exact zeros among the values) and a transposed `[40, 64]` view; then [`bias_relu`] against
+/// `relu(x + b)` at the same shapes (outputs, the gradients of `x` and of `b`). Empty when `B`
+/// has no fused kernels.
 ///
 /// # Errors
 /// None today; `Result` for symmetry with the other conformance checks.
@@ -207,7 +366,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_abs_diff};
+    use crate::memory::conformance::{CheckReport, max_abs_diff, max_rel_diff};
     use burn::tensor::Distribution;
     if !available::<B>() {
         return Ok(Vec::new());
@@ -257,6 +416,75 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             dg,
             tol,
             "x".into(),
+        ));
+    }
+    // relu(x + b) (`bias_relu`, `FPMEM_FUSED_BIAS`) against relu(rows::add_bias(x, b)): the
+    // outputs exactly, the gradients of x exactly and of b (a sum over the rows in another
+    // order) to max(tol, 1e-5) relative.
+    let was_bias = bias_enabled();
+    for (name, dims, transposed) in [
+        ("bias-relu/[3, 5, 7]", [3usize, 5, 7], false),
+        ("bias-relu/[40, 64]ᵀ", [1, 40, 64], true),
+    ] {
+        let n: usize = dims.iter().product();
+        let w = if transposed { dims[1] } else { dims[2] };
+        let x0 = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device)
+            .mul_scalar(4.0)
+            .round()
+            .div_scalar(4.0)
+            .inner();
+        // Quarters as well, so that some x + b are exactly 0.
+        let b0 = Tensor::<B, 1>::random([w], Distribution::Normal(0.0, 1.0), device)
+            .mul_scalar(4.0)
+            .round()
+            .div_scalar(4.0)
+            .inner();
+        let dy = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device).inner();
+        let run = |fused: bool| {
+            set_enabled(true);
+            set_bias_enabled(fused);
+            let x = Tensor::<B, 1>::from_inner(x0.clone()).require_grad();
+            let b = Tensor::<B, 1>::from_inner(b0.clone()).require_grad();
+            let x3: Tensor<B, 3> = x.clone().reshape(dims);
+            let x3 = if transposed { x3.swap_dims(1, 2) } else { x3 };
+            let y = bias_relu(x3, b.clone());
+            let dy3 = Tensor::<B, 1>::from_inner(dy.clone()).reshape(y.dims());
+            let g = (y.clone() * dy3).sum().backward();
+            let gx = x.grad(&g).map(|t| t.reshape([n]));
+            (y.inner().reshape([n]), gx, b.grad(&g))
+        };
+        let (y_f, gx_f, gb_f) = run(true);
+        let (y_g, gx_g, gb_g) = run(false);
+        set_enabled(was);
+        set_bias_enabled(was_bias);
+        out.push(CheckReport::diff(
+            "fused_vs_generic/outputs",
+            name,
+            max_abs_diff(y_f, y_g),
+            tol,
+            "relu(x + b)".into(),
+        ));
+        let dx = match (gx_f, gx_g) {
+            (Some(a), Some(b)) => max_abs_diff(a, b),
+            _ => f32::INFINITY,
+        };
+        out.push(CheckReport::diff(
+            "fused_vs_generic/gradients",
+            name,
+            dx,
+            tol,
+            "x".into(),
+        ));
+        let db = match (gb_f, gb_g) {
+            (Some(a), Some(b)) => max_rel_diff(a, b),
+            _ => f32::INFINITY,
+        };
+        out.push(CheckReport::diff(
+            "fused_vs_generic/gradients",
+            name,
+            db,
+            tol.max(1e-5),
+            "b, ÷ max(1, max |grad|)".into(),
         ));
     }
     Ok(out)

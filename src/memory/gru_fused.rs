@@ -544,10 +544,21 @@ mod imp {
             let w_g: Tensor<Self, 3> = wrap(burn_cubecl::kernel::into_contiguous(prim(
                 wrap::<Self, 2>(w_hh).reshape([h, 3, h]).permute([1, 2, 0]),
             )));
-            let carry: CubeTensor<R> = prim(Tensor::<Self, 2>::zeros([n, h], &device));
+            // Not read at the first step (`t = L − 1`), so no zero fill (unless `L = 0`, where
+            // they are the result).
+            let (carry, mut m): (CubeTensor<R>, CubeTensor<R>) = if l > 0 {
+                (
+                    prim(Tensor::<Self, 2>::empty([n, h], &device)),
+                    prim(Tensor::<Self, 3>::empty([3, n, h], &device)),
+                )
+            } else {
+                (
+                    prim(Tensor::<Self, 2>::zeros([n, h], &device)),
+                    prim(Tensor::<Self, 3>::zeros([3, n, h], &device)),
+                )
+            };
             let (count, dim) = elementwise_dims(&client, n * h);
             let dgh_t: Tensor<Self, 3> = wrap(dgh_p.clone());
-            let mut m: CubeTensor<R> = prim(Tensor::<Self, 3>::zeros([3, n, h], &device));
             for t in (0..l).rev() {
                 let dgh_next: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([3, n, h], &device));
                 gru_step_backward::launch::<F, R>(
@@ -564,6 +575,7 @@ mod imp {
                     dgh_p.clone().into_tensor_arg(),
                     dgh_next.clone().into_tensor_arg(),
                     t,
+                    l,
                     n,
                     h,
                 );

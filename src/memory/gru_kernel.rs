@@ -186,9 +186,10 @@ pub fn gru_step_forward<F: Float>(
     h_next[n * h_next.stride(0) + j * h_next.stride(1)] = h_t;
 }
 
-/// One backward step `t`. `dh_t = dout[t] + Σ_g m[g] + carry`, where `m: [3, N, H]` holds the
-/// per-gate products `dgh_{t+1}[g] W_gᵀ` (zeros at `t = L − 1`) and `carry = dh_{t+1} ⊙ z_{t+1}`
-/// (zeros at the start); writes the gate gradients `dgi[t] = (da_r, da_z, da_n)` and
+/// One backward step `t` of `steps`. `dh_t = dout[t] + Σ_g m[g] + carry`, where `m: [3, N, H]`
+/// holds the per-gate products `dgh_{t+1}[g] W_gᵀ` and `carry = dh_{t+1} ⊙ z_{t+1}`; at the
+/// first step of the pass (`t = steps − 1`) both are zero and not read (so they need no zero
+/// fill: two launches fewer per backward pass); writes the gate gradients `dgi[t] = (da_r, da_z, da_n)` and
 /// `dgh[t] = (da_r, da_z, da_n ⊙ r)` (both `[L, N, 3H]`), `dgh[t]` again, gate-major, into the
 /// fresh `dgh_next: [3, N, H]` (the next batched matmul's input), and replaces `carry` by
 /// `dh_t ⊙ z_t`.
@@ -204,6 +205,7 @@ pub fn gru_step_backward<F: Float>(
     dgh: &mut Tensor<F>,
     dgh_next: &mut Tensor<F>,
     t: usize,
+    steps: usize,
     batch: usize,
     hidden: usize,
 ) {
@@ -215,11 +217,10 @@ pub fn gru_step_backward<F: Float>(
     let j = pos % hidden;
     let c_idx = n * carry.stride(0) + j * carry.stride(1);
     let m_idx = n * m.stride(1) + j * m.stride(2);
-    let dh = dout[t * dout.stride(0) + n * dout.stride(1) + j * dout.stride(2)]
-        + m[m_idx]
-        + m[m.stride(0) + m_idx]
-        + m[2 * m.stride(0) + m_idx]
-        + carry[c_idx];
+    let mut dh = dout[t * dout.stride(0) + n * dout.stride(1) + j * dout.stride(2)];
+    if t + 1 < steps {
+        dh += m[m_idx] + m[m.stride(0) + m_idx] + m[2 * m.stride(0) + m_idx] + carry[c_idx];
+    }
     let g = unit_backward::<F>(dh, saved, h0, out, dgi, dgh, t, n, j, hidden);
     let nx = n * dgh_next.stride(1) + j * dgh_next.stride(2);
     let nx_g = dgh_next.stride(0);
