@@ -140,3 +140,20 @@ fn fused_relu_equals_burns_on_wgpu() {
     );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }
+
+/// A whole FB-GRU learning step (two updates) with every fused kernel against the generic path
+/// (`fpmem::fp::fused_check`): losses, the parameters after one Adam step, the actions after two.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_learning_step_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type Ad = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    Ad::seed(&device, 5);
+    let reports = fpmem::fp::fused_check::check_fused_update::<Ad>(&device, 1e-4).unwrap();
+    for r in &reports {
+        println!("{r}");
+    }
+    assert_eq!(reports.len(), 4, "losses, parameters, losses, actions");
+    assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+}

@@ -14,8 +14,13 @@ nvidia-smi --query-gpu=name,driver_version --format=csv,noheader >> "$OUT/machin
 echo "LD_LIBRARY_PATH=$LD_LIBRARY_PATH" >> "$OUT/machine.txt"
 log "selftest with cuBLAS"
 FPMEM_MATMUL=cublas timeout "${SELFTEST_SECS:-150}" "$BIN/fpmem" selftest --backend cuda \
-    --only "${SELFTEST_ONLY:-precise-matmul,fused-gru,fused-relu,fused-ln}" --tf32 --tol 1e-3 > "$OUT/selftest.txt" 2>&1
+    --only "${SELFTEST_ONLY:-precise-matmul,fused-gru,fused-relu,fused-ln,fused-update}" --tf32 --tol 1e-3 > "$OUT/selftest.txt" 2>&1
 echo "rc $?" >> "$OUT/selftest.txt"
+# The whole learning step fused ≡ generic on the default path (no cuBLAS) as well.
+log "selftest fused-update (default products)"
+timeout "${UPDATE_SECS:-90}" "$BIN/fpmem" selftest --backend cuda --only fused-update --tf32 \
+    --tol 1e-3 > "$OUT/selftest-update.txt" 2>&1
+echo "rc $?" >> "$OUT/selftest-update.txt"
 # $VARIANTS: the settings of the FB-GRU L = 32 rounds, space-separated: `default` is none, commas
 # join several (`FPMEM_MATMUL=cublas,FPMEM_FUSED_BIAS=off`), and a `bin=DIR:` prefix runs
 # DIR/fpmem instead of $BIN/fpmem (`bin=b2:default`: an older binary, side by side).
@@ -44,10 +49,13 @@ if [ -x "$BIN/memory-bench" ]; then
         > "$OUT/torch_memory.jsonl" 2> "$OUT/torch_memory.err"
   fi
 fi
+# $CASE_VARIANTS: the settings each of $CASES runs with, written as $VARIANTS (no `bin=`).
 for spec in ${CASES:-fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack:4 td3-gru:32}; do
-  for benv in "" FPMEM_MATMUL=cublas; do
+  for v in ${CASE_VARIANTS:-default FPMEM_MATMUL=cublas}; do
     left || break
-    mark "${spec} ${benv:-default}"
+    benv=${v//,/ }
+    [ "$benv" = default ] && benv=
+    mark "${spec} $v"
     BENV=$benv bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
   done
 done

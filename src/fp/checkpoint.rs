@@ -127,3 +127,20 @@ pub fn all_finite<B: Backend, M: Module<B>>(module: &M) -> bool {
         x.is_finite()
     })
 }
+
+struct Flat(Vec<f32>);
+
+impl<B: Backend> ModuleVisitor<B> for Flat {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<B, D>>) {
+        let v = p.val().into_data().convert::<f32>().into_vec::<f32>();
+        self.0.extend(v.unwrap_or_default());
+    }
+}
+
+/// Every float parameter of a module read to the host and concatenated in traversal order (for
+/// checks that compare two copies of a network; one host read per parameter).
+pub fn flat_parameters<B: Backend, M: Module<B>>(module: &M) -> Vec<f32> {
+    let mut v = Flat(Vec::new());
+    module.visit(&mut v);
+    v.0
+}

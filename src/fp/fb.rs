@@ -792,6 +792,16 @@ impl<B: AutodiffBackend> Fb<B> {
         Ok(())
     }
 
+    /// Every parameter of F, B and π (not the targets), flattened on the host in traversal
+    /// order: for [`super::fused_check`].
+    pub(crate) fn flat_parameters(&self) -> Vec<f32> {
+        let mut v = super::checkpoint::flat_parameters(&self.nets);
+        if let Some(actor) = &self.actor {
+            v.extend(super::checkpoint::flat_parameters(actor));
+        }
+        v
+    }
+
     /// Loads networks written by `save_nets` into this agent (whose configuration must
     /// match). Optimiser moments restart from zero.
     fn load_nets(&mut self, dir: &std::path::Path) -> Result<()> {

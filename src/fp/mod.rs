@@ -19,6 +19,7 @@ pub mod checkpoint;
 pub mod codec;
 pub mod encoder;
 pub mod fb;
+pub mod fused_check;
 pub mod hilp;
 pub mod ln_tanh;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]

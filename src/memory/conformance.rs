@@ -865,7 +865,8 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
 
 /// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`
 /// and `fused-relu` (the fused-kernel checks of the GRU, of [`crate::optim`], of
-/// [`crate::fp::ln_tanh`] and of [`crate::fp::relu`]), `precise-matmul`, and every [`tiny_cases`] name
+/// [`crate::fp::ln_tanh`] and of [`crate::fp::relu`]), `fused-update` (a whole FB-GRU learning
+/// step, [`crate::fp::fused_check`]), `precise-matmul`, and every [`tiny_cases`] name
 /// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
@@ -873,6 +874,7 @@ pub fn check_names() -> Vec<String> {
         "fused-optim",
         "fused-ln",
         "fused-relu",
+        "fused-update",
         "precise-matmul",
     ]
     .into_iter()
@@ -934,6 +936,11 @@ pub fn run_all_with<B: AutodiffBackend>(
         let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;
         ln.iter().for_each(&mut *on_report);
         out.extend(ln);
+    }
+    if selected("fused-update") {
+        let update = crate::fp::fused_check::check_fused_update::<B>(device, tol)?;
+        update.iter().for_each(&mut *on_report);
+        out.extend(update);
     }
     if selected("precise-matmul") {
         let mm = crate::matmul::check_precise::<B>(device, tol)?;

@@ -43,8 +43,37 @@ pub fn multi_tensor() -> bool {
 }
 
 /// Tensors per multi-tensor launch at most (fewer where the runtime has fewer bindings: an
-/// Adam launch binds 7 tensors per parameter).
+/// Adam launch binds 7 tensors per parameter; fewer where [`set_multi_max`] or
+/// `FPMEM_MULTI_TENSOR_MAX` says so).
 pub const MULTI_MAX: usize = 32;
+
+/// 0: not set, read `FPMEM_MULTI_TENSOR_MAX` on first use.
+static MULTI_CAP: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Caps the tensors per multi-tensor launch at `n` (clamped to `1..=MULTI_MAX`) for the whole
+/// process; the environment's `FPMEM_MULTI_TENSOR_MAX` sets it otherwise (default
+/// [`MULTI_MAX`]). NVRTC compiles one kernel per chunk length, with 7 bindings and one unrolled
+/// branch per tensor, so smaller chunks trade a few more launches per step for a much shorter
+/// first update (≈ 37 s at 32 on an H100, 2026-12-15).
+pub fn set_multi_max(n: usize) {
+    MULTI_CAP.store(n.clamp(1, MULTI_MAX), std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The cap of [`set_multi_max`].
+pub fn multi_max() -> usize {
+    use std::sync::atomic::Ordering;
+    match MULTI_CAP.load(Ordering::Relaxed) {
+        0 => {
+            let n = std::env::var("FPMEM_MULTI_TENSOR_MAX")
+                .ok()
+                .and_then(|v| v.trim().parse::<usize>().ok())
+                .map_or(MULTI_MAX, |n| n.clamp(1, MULTI_MAX));
+            MULTI_CAP.store(n, Ordering::Relaxed);
+            n
+        }
+        n => n,
+    }
+}
 
 /// Whether the multi-tensor path runs on backend `B` now.
 pub(crate) fn multi_on<B: Backend>() -> bool {
@@ -209,7 +238,7 @@ mod imp {
     use super::super::kernel::{
         adam_step, adam_step_many, blend as blend_kernel, blend_many as blend_many_kernel,
     };
-    use super::{AdamInputs, AdamItem, AdamOut, AdamScalars, MULTI_MAX};
+    use super::{AdamInputs, AdamItem, AdamOut, AdamScalars};
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
@@ -316,7 +345,7 @@ mod imp {
     /// bindings (at least 1).
     fn chunk_len<R: CubeRuntime>(client: &cubecl::client::ComputeClient<R>, per: usize) -> usize {
         let bindings = client.properties().hardware.max_bindings as usize;
-        (bindings.saturating_sub(2) / per).clamp(1, MULTI_MAX)
+        (bindings.saturating_sub(2) / per).clamp(1, super::multi_max())
     }
 
     /// An uninitialised tensor of `like`'s shape and type.

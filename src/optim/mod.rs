@@ -23,6 +23,7 @@ mod kernel;
 pub use adam::{Adam, AdamConfig};
 pub use check::check_fused;
 pub use fused::{
-    MULTI_MAX, available, blend, enabled, multi_tensor, set_enabled, set_multi_tensor,
+    MULTI_MAX, available, blend, enabled, multi_max, multi_tensor, set_enabled, set_multi_max,
+    set_multi_tensor,
 };
 pub(crate) use fused::{blend_many, multi_on};
