@@ -12,6 +12,18 @@ use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor};
 use fpmem::optim::AdamConfig;
 
+/// The WGPU tests below flip process-wide switches (`set_enabled` of each fused path) and seed
+/// the backend's one random generator, and the test harness runs tests on parallel threads:
+/// each takes this lock, so that no other test flips a switch or draws a random number in the
+/// middle of its comparison.
+#[cfg(feature = "wgpu")]
+static WGPU: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+#[cfg(feature = "wgpu")]
+fn wgpu_lock() -> std::sync::MutexGuard<'static, ()> {
+    WGPU.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 type A = Autodiff<NdArray>;
 
 #[derive(Module, Debug)]
@@ -84,6 +96,7 @@ fn adam_is_bit_identical_to_burns_on_ndarray() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_optimiser_equals_generic_on_wgpu() {
+    let _lock = wgpu_lock();
     use fpmem::cli::backend::WgpuBackend;
     type Ad = Autodiff<WgpuBackend>;
     let device = Default::default();
@@ -104,6 +117,7 @@ fn fused_optimiser_equals_generic_on_wgpu() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_ln_tanh_equals_generic_on_wgpu() {
+    let _lock = wgpu_lock();
     use fpmem::cli::backend::WgpuBackend;
     type Ad = Autodiff<WgpuBackend>;
     let device = Default::default();
@@ -124,6 +138,7 @@ fn fused_ln_tanh_equals_generic_on_wgpu() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_relu_equals_burns_on_wgpu() {
+    let _lock = wgpu_lock();
     use fpmem::cli::backend::WgpuBackend;
     type Ad = Autodiff<WgpuBackend>;
     let device = Default::default();
@@ -146,6 +161,7 @@ fn fused_relu_equals_burns_on_wgpu() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_learning_step_equals_generic_on_wgpu() {
+    let _lock = wgpu_lock();
     use fpmem::cli::backend::WgpuBackend;
     type Ad = Autodiff<WgpuBackend>;
     let device = Default::default();

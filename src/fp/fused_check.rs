@@ -51,6 +51,10 @@ const LR: f64 = 1e-2;
 
 /// The check (module doc). Empty when `B` has no fused kernels.
 ///
+/// It flips the process-wide fused-kernel switches and seeds `B`'s random generator (restoring
+/// the switches after): run it while nothing else in the process uses `B` (as `fpmem selftest`
+/// does; the test harness's parallel threads need a lock, see `tests/optim.rs`).
+///
 /// # Errors
 /// A failure to build the agent, run an update or write the temporary checkpoint.
 pub fn check_fused_update<B: AutodiffBackend>(
