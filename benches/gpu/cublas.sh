@@ -10,6 +10,8 @@
 # left ($BUDGET seconds from the script's start, default 420). Results in $OUT/cublas.tgz.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-420}" ]; }
+# `settings V`: the environment assignments a variant names (`default`: none; commas join several).
+settings() { [ "$1" = default ] || echo "${1//,/ }"; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader >> "$OUT/machine.txt" 2>&1
 echo "LD_LIBRARY_PATH=$LD_LIBRARY_PATH" >> "$OUT/machine.txt"
 log "selftest with cuBLAS"
@@ -29,10 +31,8 @@ for round in $(seq "${ROUNDS:-2}"); do
     left || break
     f=$BIN/fpmem
     case $v in bin=*:*) f=${v%%:*}; f=${f#bin=}/fpmem; v=${v#*:} ;; esac
-    benv=${v//,/ }
-    [ "$benv" = default ] && benv=
     mark "round $round $v ($f)"
-    F=$f BENV=$benv bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
+    F=$f BENV=$(settings "$v") bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
   done
 done
 if [ -x "$BIN/memory-bench" ]; then
@@ -53,10 +53,8 @@ fi
 for spec in ${CASES:-fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack:4 td3-gru:32}; do
   for v in ${CASE_VARIANTS:-default FPMEM_MATMUL=cublas}; do
     left || break
-    benv=${v//,/ }
-    [ "$benv" = default ] && benv=
     mark "${spec} $v"
-    BENV=$benv bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
+    BENV=$(settings "$v") bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
   done
 done
 log done

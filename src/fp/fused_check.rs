@@ -31,15 +31,15 @@
 
 use std::path::PathBuf;
 
-use burn::tensor::backend::AutodiffBackend;
+use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Int, Tensor, TensorData};
 
 use super::fb::FbConfig;
 use super::{Agent, Policy};
+use crate::Result;
 use crate::data::TensorBatch;
-use crate::memory::conformance::CheckReport;
+use crate::memory::conformance::{CheckReport, max_rel_diff};
 use crate::memory::{GruMemoryConfig, MemoryConfig};
-use crate::{Error, Result};
 
 /// Batch size, window, observation and action widths of the check.
 const N: usize = 8;
@@ -84,7 +84,7 @@ pub fn check_fused_update<B: AutodiffBackend>(
     let dir = scratch_dir();
     config.init::<B>(device, 0)?.save(&dir)?;
     let switches = Switches::now();
-    let run = |fused: bool| -> Result<Run> {
+    let run = |fused: bool| -> Result<Run<B::InnerBackend>> {
         Switches::all(fused).apply();
         let mut agent = config.init::<B>(device, 0)?;
         agent.load(&dir)?;
@@ -98,11 +98,6 @@ pub fn check_fused_update<B: AutodiffBackend>(
             batch.positions.clone().inner(),
             Some(z.clone()),
         )?;
-        let actions = actions
-            .into_data()
-            .convert::<f32>()
-            .into_vec::<f32>()
-            .map_err(|e| Error::BadInput(format!("could not read the actions: {e:?}")))?;
         Ok(Run {
             first,
             params,
@@ -145,7 +140,7 @@ pub fn check_fused_update<B: AutodiffBackend>(
     out.push(CheckReport::diff(
         "fused_vs_generic/actions",
         name,
-        rel_diff(&fused.actions, &generic.actions),
+        max_rel_diff(fused.actions, generic.actions),
         tol.max(1e-3),
         "π's actions on the batch after two updates, ÷ max(1, max |generic|)".into(),
     ));
@@ -153,11 +148,11 @@ pub fn check_fused_update<B: AutodiffBackend>(
 }
 
 /// What one run of the check keeps.
-struct Run {
+struct Run<B: Backend> {
     first: Vec<(&'static str, f64)>,
     params: Vec<f32>,
     second: Vec<(&'static str, f64)>,
-    actions: Vec<f32>,
+    actions: Tensor<B, 2>,
 }
 
 /// The fused-kernel switches of a learning step.
@@ -235,25 +230,6 @@ fn metric_diff(a: &[(&str, f64)], b: &[(&str, f64)]) -> f32 {
         .fold(0.0, f32::max)
 }
 
-/// `max |a − b| / max(1, max |b|)`; `inf` when the lengths differ (NaN propagates).
-fn rel_diff(a: &[f32], b: &[f32]) -> f32 {
-    if a.len() != b.len() {
-        return f32::INFINITY;
-    }
-    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, |m: f32, d| {
-            if d.is_nan() || m.is_nan() {
-                f32::NAN
-            } else {
-                m.max(d)
-            }
-        })
-        / scale
-}
-
 /// The share of entries where `a` and `b` differ by more than `lr / 2`; 1 when the lengths
 /// differ or a value is not finite.
 fn flip_share(a: &[f32], b: &[f32], lr: f32) -> f32 {
@@ -282,8 +258,6 @@ mod tests {
         );
         assert_eq!(flip_share(&[f32::NAN], &[0.0], 0.1), 1.0);
         assert_eq!(flip_share(&[0.0], &[0.0, 1.0], 0.1), 1.0);
-        assert_eq!(rel_diff(&[1.0, 4.0], &[1.0, 2.0]), 1.0);
-        assert!(rel_diff(&[f32::NAN], &[0.0]).is_nan());
         assert_eq!(metric_diff(&[("a", 3.0)], &[("a", 2.0)]), 0.5);
         assert_eq!(metric_diff(&[("a", 3.0)], &[("b", 3.0)]), f32::INFINITY);
     }

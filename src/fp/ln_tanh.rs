@@ -167,15 +167,32 @@ mod imp {
             Err(back) => back,
         };
         run_as::<_, Inputs<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 2>>(inputs, |(x, q, g, b)| {
-            match q {
-                Some(q) => wrap(autodiff_biased_op::<Raw>(
-                    prim(x),
-                    prim(q),
-                    prim(g),
-                    prim(b),
-                )),
-                None => wrap(autodiff_op::<Raw>(prim(x), prim(g), prim(b))),
-            }
+            let (x, q, g, b) = (prim(x), q.map(prim), prim(g), prim(b));
+            wrap(match q {
+                Some(q) => run_op(
+                    LnTanhBackward::<4>
+                        .prepare::<NoCheckpointing>([
+                            x.node.clone(),
+                            q.node.clone(),
+                            g.node.clone(),
+                            b.node.clone(),
+                        ])
+                        .compute_bound()
+                        .stateful(),
+                    (x.primitive, Some(q.primitive), g.primitive, b.primitive),
+                ),
+                None => run_op(
+                    LnTanhBackward::<3>
+                        .prepare::<NoCheckpointing>([
+                            x.node.clone(),
+                            g.node.clone(),
+                            b.node.clone(),
+                        ])
+                        .compute_bound()
+                        .stateful(),
+                    (x.primitive, None, g.primitive, b.primitive),
+                ),
+            })
         })
     }
 
@@ -291,47 +308,24 @@ mod imp {
         }
     }
 
+    /// The backward step; parents `x`, the bias (for `N = 4` only), `γ`, `β`.
     #[derive(Debug)]
-    struct LnTanhBackward;
+    struct LnTanhBackward<const N: usize>;
 
-    impl<B: Fused> Backward<B, 3> for LnTanhBackward {
+    impl<B: Fused, const N: usize> Backward<B, N> for LnTanhBackward<N> {
         type State = State<B>;
 
         fn backward(
             self,
-            ops: Ops<Self::State, 3>,
+            ops: Ops<Self::State, N>,
             grads: &mut Gradients,
             _checkpointer: &mut Checkpointer,
         ) {
-            let [n_x, n_g, n_b] = ops.parents;
-            let dy = grads.consume::<B>(&ops.node);
-            let (dx, dg, db, _) = B::backward(ops.state, dy);
-            for (node, grad) in [(n_x, dx), (n_g, dg), (n_b, db)] {
-                if let Some(node) = node {
-                    grads.register::<B>(node.id, grad);
-                }
-            }
-        }
-    }
-
-    /// The backward step with a folded bias (parents `x`, bias, `γ`, `β`).
-    #[derive(Debug)]
-    struct BiasedLnTanhBackward;
-
-    impl<B: Fused> Backward<B, 4> for BiasedLnTanhBackward {
-        type State = State<B>;
-
-        fn backward(
-            self,
-            ops: Ops<Self::State, 4>,
-            grads: &mut Gradients,
-            _checkpointer: &mut Checkpointer,
-        ) {
-            let [n_x, n_q, n_g, n_b] = ops.parents;
             let dy = grads.consume::<B>(&ops.node);
             let (dx, dg, db, dq) = B::backward(ops.state, dy);
-            let dq = dq.unwrap_or_else(|| unreachable!("a biased state gives a bias gradient"));
-            for (node, grad) in [(n_x, dx), (n_q, dq), (n_g, dg), (n_b, db)] {
+            // The state holds a bias exactly when the step has one as a parent (`N = 4`).
+            let per_parent = [Some(dx), dq, Some(dg), Some(db)].into_iter().flatten();
+            for (node, grad) in ops.parents.into_iter().zip(per_parent) {
                 if let Some(node) = node {
                     grads.register::<B>(node.id, grad);
                 }
@@ -339,79 +333,23 @@ mod imp {
         }
     }
 
-    fn autodiff_biased_op<B: Fused>(
-        x: FloatTensor<Autodiff<B>>,
-        bias: FloatTensor<Autodiff<B>>,
-        gamma: FloatTensor<Autodiff<B>>,
-        beta: FloatTensor<Autodiff<B>>,
+    /// The forward pass of a prepared [`LnTanhBackward`] step on `x`, the bias (or none), `γ`,
+    /// `β`, keeping what the backward pass needs where it is tracked.
+    fn run_op<B: Fused, const N: usize>(
+        kind: OpsKind<LnTanhBackward<N>, B, State<B>, NoCheckpointing, N>,
+        (x, bias, gamma, beta): (
+            FloatTensor<B>,
+            Option<FloatTensor<B>>,
+            FloatTensor<B>,
+            FloatTensor<B>,
+        ),
     ) -> FloatTensor<Autodiff<B>> {
-        let nodes = [
-            x.node.clone(),
-            bias.node.clone(),
-            gamma.node.clone(),
-            beta.node.clone(),
-        ];
-        match BiasedLnTanhBackward
-            .prepare::<NoCheckpointing>(nodes)
-            .compute_bound()
-            .stateful()
-        {
+        match kind {
             OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) = B::forward(
-                    x.primitive.clone(),
-                    Some(bias.primitive.clone()),
-                    gamma.primitive.clone(),
-                    beta.primitive,
-                );
-                let state = (
-                    x.primitive,
-                    Some(bias.primitive),
-                    gamma.primitive,
-                    y.clone(),
-                    mean,
-                    rstd,
-                );
-                prep.finish(state, y)
+                let (y, mean, rstd) = B::forward(x.clone(), bias.clone(), gamma.clone(), beta);
+                prep.finish((x, bias, gamma, y.clone(), mean, rstd), y)
             }
-            OpsKind::UnTracked(prep) => {
-                let (y, _, _) = B::forward(
-                    x.primitive,
-                    Some(bias.primitive),
-                    gamma.primitive,
-                    beta.primitive,
-                );
-                prep.finish(y)
-            }
-        }
-    }
-
-    fn autodiff_op<B: Fused>(
-        x: FloatTensor<Autodiff<B>>,
-        gamma: FloatTensor<Autodiff<B>>,
-        beta: FloatTensor<Autodiff<B>>,
-    ) -> FloatTensor<Autodiff<B>> {
-        let nodes = [x.node.clone(), gamma.node.clone(), beta.node.clone()];
-        match LnTanhBackward
-            .prepare::<NoCheckpointing>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) = B::forward(
-                    x.primitive.clone(),
-                    None,
-                    gamma.primitive.clone(),
-                    beta.primitive,
-                );
-                prep.finish(
-                    (x.primitive, None, gamma.primitive, y.clone(), mean, rstd),
-                    y,
-                )
-            }
-            OpsKind::UnTracked(prep) => {
-                let (y, _, _) = B::forward(x.primitive, None, gamma.primitive, beta.primitive);
-                prep.finish(y)
-            }
+            OpsKind::UnTracked(prep) => prep.finish(B::forward(x, bias, gamma, beta).0),
         }
     }
 }

@@ -8,15 +8,13 @@ use burn::tensor::backend::Backend;
 /// Mean over the off-diagonal entries of a square matrix `m: [N, N]` (`N(N−1)` entries).
 pub fn offdiag_mean<B: Backend>(m: Tensor<B, 2>) -> Tensor<B, 1> {
     let [n, _] = m.dims();
-    let w = SquareMeans::new(n, &m.device());
-    (m * w.offdiag).sum()
+    SquareMeans::new(n, &m.device()).offdiag_unchecked(m)
 }
 
 /// Mean of the diagonal of `m: [N, N]`.
 pub fn diag_mean<B: Backend>(m: Tensor<B, 2>) -> Tensor<B, 1> {
     let [n, _] = m.dims();
-    let w = SquareMeans::new(n, &m.device());
-    (m * w.diag).sum()
+    SquareMeans::new(n, &m.device()).diag_unchecked(m)
 }
 
 /// The weights of the two means over an `[N, N]` matrix that the FB losses take: `diag = I / N`
@@ -64,6 +62,16 @@ impl<B: Backend> SquareMeans<B> {
         self.n
     }
 
+    /// `Σ m ⊙ offdiag` (shape not checked).
+    fn offdiag_unchecked(&self, m: Tensor<B, 2>) -> Tensor<B, 1> {
+        (m * self.offdiag.clone()).sum()
+    }
+
+    /// `Σ m ⊙ diag` (shape not checked).
+    fn diag_unchecked(&self, m: Tensor<B, 2>) -> Tensor<B, 1> {
+        (m * self.diag.clone()).sum()
+    }
+
     fn check(&self, m: &Tensor<B, 2>) -> Result<()> {
         if m.dims() != [self.n, self.n] {
             return Err(Error::Shape {
@@ -81,7 +89,7 @@ impl<B: Backend> SquareMeans<B> {
     /// [`Error::Shape`] when `m` is not `[N, N]`.
     pub fn offdiag_mean(&self, m: Tensor<B, 2>) -> Result<Tensor<B, 1>> {
         self.check(&m)?;
-        Ok((m * self.offdiag.clone()).sum())
+        Ok(self.offdiag_unchecked(m))
     }
 
     /// `mean_i m_ii` of `m: [N, N]`.
@@ -90,7 +98,7 @@ impl<B: Backend> SquareMeans<B> {
     /// [`Error::Shape`] when `m` is not `[N, N]`.
     pub fn diag_mean(&self, m: Tensor<B, 2>) -> Result<Tensor<B, 1>> {
         self.check(&m)?;
-        Ok((m * self.diag.clone()).sum())
+        Ok(self.diag_unchecked(m))
     }
 }
 
@@ -142,10 +150,8 @@ fn head_terms<B: Backend>(
 ) -> FbLossTerms<B> {
     let diff = m.clone() - m_target * gamma;
     FbLossTerms {
-        offdiag: (diff.powi_scalar(2) * means.offdiag.clone())
-            .sum()
-            .mul_scalar(0.5),
-        diag: (m * means.diag.clone()).sum(),
+        offdiag: means.offdiag_unchecked(diff.powi_scalar(2)).mul_scalar(0.5),
+        diag: means.diag_unchecked(m),
     }
 }
 
@@ -175,8 +181,7 @@ pub fn ortho_loss_with<B: Backend>(
 
 fn ortho<B: Backend>(means: &SquareMeans<B>, b: Tensor<B, 2>) -> Tensor<B, 1> {
     let cov = b.clone().matmul(b.transpose());
-    (cov.clone().powi_scalar(2) * means.offdiag.clone()).sum()
-        - (cov * means.diag.clone()).sum().mul_scalar(2.0)
+    means.offdiag_unchecked(cov.clone().powi_scalar(2)) - means.diag_unchecked(cov).mul_scalar(2.0)
 }
 
 /// Scales every row of `x: [N, d]` to norm `√d` (rows of norm below 1e-12 are divided by

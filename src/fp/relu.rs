@@ -70,9 +70,9 @@ static BIAS_SWITCH: Switch = Switch::new("FPMEM_FUSED_BIAS");
 pub fn bias_relu<B: Backend, const D: usize>(x: Tensor<B, D>, b: Tensor<B, 1>) -> Tensor<B, D> {
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     let (x, b) = match enabled() && bias_enabled() && available::<B>() {
-        true => match imp::dispatch_bias((x, b)) {
+        true => match imp::dispatch((x, Some(b))) {
             Ok(y) => return y,
-            Err(back) => back,
+            Err((x, b)) => (x, b.unwrap_or_else(|| unreachable!("the bias given back"))),
         },
         false => (x, b),
     };
@@ -96,9 +96,9 @@ pub fn linear_relu<B: Backend, const D: usize>(
 pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     let x = match enabled() && available::<B>() {
-        true => match imp::dispatch(x) {
+        true => match imp::dispatch((x, None)) {
             Ok(y) => return y,
-            Err(x) => x,
+            Err((x, _)) => x,
         },
         false => x,
     };
@@ -124,75 +124,61 @@ mod imp {
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
 
+    /// `x: [..., W]` and a bias `b: [W]` added before the ReLU (or none).
+    pub(super) type Inputs<B, const D: usize> = (Tensor<B, D>, Option<Tensor<B, 1>>);
+
     pub(super) fn dispatch<B: Backend, const D: usize>(
-        x: Tensor<B, D>,
-    ) -> Result<Tensor<B, D>, Tensor<B, D>> {
+        inputs: Inputs<B, D>,
+    ) -> Result<Tensor<B, D>, Inputs<B, D>> {
         #[cfg(feature = "cuda")]
-        let x = match try_on::<B, CudaRaw, D>(x) {
+        let inputs = match try_on::<B, CudaRaw, D>(inputs) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
         #[cfg(feature = "wgpu")]
-        let x = match try_on::<B, WgpuRaw, D>(x) {
+        let inputs = match try_on::<B, WgpuRaw, D>(inputs) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
-        Err(x)
-    }
-
-    /// `x: [..., W]` and a bias `b: [W]`.
-    pub(super) type Biased<B, const D: usize> = (Tensor<B, D>, Tensor<B, 1>);
-
-    pub(super) fn dispatch_bias<B: Backend, const D: usize>(
-        xb: Biased<B, D>,
-    ) -> Result<Tensor<B, D>, Biased<B, D>> {
-        #[cfg(feature = "cuda")]
-        let xb = match try_bias_on::<B, CudaRaw, D>(xb) {
-            Ok(y) => return Ok(y),
-            Err(back) => back,
-        };
-        #[cfg(feature = "wgpu")]
-        let xb = match try_bias_on::<B, WgpuRaw, D>(xb) {
-            Ok(y) => return Ok(y),
-            Err(back) => back,
-        };
-        Err(xb)
-    }
-
-    /// The biased operation when `B` is `Raw` or `Autodiff<Raw>`.
-    fn try_bias_on<B: Backend, Raw: Fused, const D: usize>(
-        xb: Biased<B, D>,
-    ) -> Result<Tensor<B, D>, Biased<B, D>> {
-        let xb = match run_as::<_, Biased<Raw, D>, _, Tensor<Raw, D>>(xb, |(x, b)| {
-            wrap(Raw::forward_bias(prim(x), prim(b)))
-        }) {
-            Ok(y) => return Ok(y),
-            Err(back) => back,
-        };
-        run_as::<_, Biased<Autodiff<Raw>, D>, _, Tensor<Autodiff<Raw>, D>>(xb, |(x, b)| {
-            wrap(autodiff_bias_op::<Raw>(prim(x), prim(b)))
-        })
+        Err(inputs)
     }
 
     /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
     fn try_on<B: Backend, Raw: Fused, const D: usize>(
-        x: Tensor<B, D>,
-    ) -> Result<Tensor<B, D>, Tensor<B, D>> {
-        let x = match run_as::<_, Tensor<Raw, D>, _, Tensor<Raw, D>>(x, |x| {
-            wrap(Raw::forward(prim(x)))
+        inputs: Inputs<B, D>,
+    ) -> Result<Tensor<B, D>, Inputs<B, D>> {
+        let inputs = match run_as::<_, Inputs<Raw, D>, _, Tensor<Raw, D>>(inputs, |(x, b)| {
+            wrap(Raw::forward(prim(x), b.map(prim)))
         }) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
-        run_as::<_, Tensor<Autodiff<Raw>, D>, _, Tensor<Autodiff<Raw>, D>>(x, |x| {
-            wrap(autodiff_op::<Raw>(prim(x)))
+        run_as::<_, Inputs<Autodiff<Raw>, D>, _, Tensor<Autodiff<Raw>, D>>(inputs, |(x, b)| {
+            let (x, b) = (prim(x), b.map(prim));
+            wrap(match b {
+                Some(b) => run_op(
+                    ReluBackward::<2>
+                        .prepare::<NoCheckpointing>([x.node.clone(), b.node.clone()])
+                        .compute_bound()
+                        .stateful(),
+                    x.primitive,
+                    Some(b.primitive),
+                ),
+                None => run_op(
+                    ReluBackward::<1>
+                        .prepare::<NoCheckpointing>([x.node.clone()])
+                        .compute_bound()
+                        .stateful(),
+                    x.primitive,
+                    None,
+                ),
+            })
         })
     }
 
     trait Fused: Backend {
-        fn forward(x: FloatTensor<Self>) -> FloatTensor<Self>;
-        /// `relu(x + b)`, `b` over the last axis.
-        fn forward_bias(x: FloatTensor<Self>, b: FloatTensor<Self>) -> FloatTensor<Self>;
+        /// `relu(x + b)`, `b` over the last axis, or `relu(x)`.
+        fn forward(x: FloatTensor<Self>, b: Option<FloatTensor<Self>>) -> FloatTensor<Self>;
         /// `dx` from the forward's output `y` and `dy`.
         fn backward(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
     }
@@ -200,29 +186,7 @@ mod imp {
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
         for CubeBackend<R, F, I, BT>
     {
-        fn forward(x: CubeTensor<R>) -> CubeTensor<R> {
-            let shape = x.meta.shape().clone();
-            let len = shape.num_elements();
-            let y = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
-                x.client.clone(),
-                x.device.clone(),
-                shape,
-                x.dtype,
-            );
-            let client = x.client.clone();
-            let (count, dim) = elementwise_dims(&client, len);
-            relu_forward::launch::<F, R>(
-                &client,
-                count,
-                dim,
-                x.into_tensor_arg(),
-                y.clone().into_tensor_arg(),
-                len,
-            );
-            y
-        }
-
-        fn forward_bias(x: CubeTensor<R>, b: CubeTensor<R>) -> CubeTensor<R> {
+        fn forward(x: CubeTensor<R>, b: Option<CubeTensor<R>>) -> CubeTensor<R> {
             let shape = x.meta.shape().clone();
             let len = shape.num_elements();
             let width = shape[shape.num_dims() - 1];
@@ -234,16 +198,26 @@ mod imp {
             );
             let client = x.client.clone();
             let (count, dim) = elementwise_dims(&client, len);
-            bias_relu_forward::launch::<F, R>(
-                &client,
-                count,
-                dim,
-                x.into_tensor_arg(),
-                b.into_tensor_arg(),
-                y.clone().into_tensor_arg(),
-                len,
-                width.max(1),
-            );
+            match b {
+                Some(b) => bias_relu_forward::launch::<F, R>(
+                    &client,
+                    count,
+                    dim,
+                    x.into_tensor_arg(),
+                    b.into_tensor_arg(),
+                    y.clone().into_tensor_arg(),
+                    len,
+                    width.max(1),
+                ),
+                None => relu_forward::launch::<F, R>(
+                    &client,
+                    count,
+                    dim,
+                    x.into_tensor_arg(),
+                    y.clone().into_tensor_arg(),
+                    len,
+                ),
+            }
             y
         }
 
@@ -271,42 +245,24 @@ mod imp {
         }
     }
 
+    /// The backward step; parents `x` and, for `N = 2`, the bias.
     #[derive(Debug)]
-    struct ReluBackward;
+    struct ReluBackward<const N: usize>;
 
-    impl<B: Fused> Backward<B, 1> for ReluBackward {
+    impl<B: Fused, const N: usize> Backward<B, N> for ReluBackward<N> {
         type State = FloatTensor<B>;
 
         fn backward(
             self,
-            ops: Ops<Self::State, 1>,
+            ops: Ops<Self::State, N>,
             grads: &mut Gradients,
             _checkpointer: &mut Checkpointer,
         ) {
-            let [n_x] = ops.parents;
-            let dy = grads.consume::<B>(&ops.node);
-            if let Some(node) = n_x {
-                grads.register::<B>(node.id, B::backward(ops.state, dy));
-            }
-        }
-    }
-
-    #[derive(Debug)]
-    struct BiasReluBackward;
-
-    impl<B: Fused> Backward<B, 2> for BiasReluBackward {
-        type State = FloatTensor<B>;
-
-        fn backward(
-            self,
-            ops: Ops<Self::State, 2>,
-            grads: &mut Gradients,
-            _checkpointer: &mut Checkpointer,
-        ) {
-            let [n_x, n_b] = ops.parents;
             let dy = grads.consume::<B>(&ops.node);
             let dx = B::backward(ops.state, dy);
-            if let Some(node) = n_b {
+            let mut parents = ops.parents.into_iter();
+            let n_x = parents.next().flatten();
+            if let Some(node) = parents.next().flatten() {
                 // db = Σ over every row of dx, in two stages.
                 use burn::tensor::{Shape, TensorMetadata};
                 let shape = dx.shape();
@@ -322,34 +278,19 @@ mod imp {
         }
     }
 
-    fn autodiff_bias_op<B: Fused>(
-        x: FloatTensor<Autodiff<B>>,
-        b: FloatTensor<Autodiff<B>>,
+    /// The forward pass of a prepared [`ReluBackward`] step, keeping the output for the
+    /// backward pass where it is tracked.
+    fn run_op<B: Fused, const N: usize>(
+        kind: OpsKind<ReluBackward<N>, B, FloatTensor<B>, NoCheckpointing, N>,
+        x: FloatTensor<B>,
+        b: Option<FloatTensor<B>>,
     ) -> FloatTensor<Autodiff<B>> {
-        match BiasReluBackward
-            .prepare::<NoCheckpointing>([x.node.clone(), b.node.clone()])
-            .compute_bound()
-            .stateful()
-        {
+        match kind {
             OpsKind::Tracked(prep) => {
-                let y = B::forward_bias(x.primitive, b.primitive);
+                let y = B::forward(x, b);
                 prep.finish(y.clone(), y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::forward_bias(x.primitive, b.primitive)),
-        }
-    }
-
-    fn autodiff_op<B: Fused>(x: FloatTensor<Autodiff<B>>) -> FloatTensor<Autodiff<B>> {
-        match ReluBackward
-            .prepare::<NoCheckpointing>([x.node.clone()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let y = B::forward(x.primitive);
-                prep.finish(y.clone(), y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::forward(x.primitive)),
+            OpsKind::UnTracked(prep) => prep.finish(B::forward(x, b)),
         }
     }
 }
@@ -371,87 +312,53 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     if !available::<B>() {
         return Ok(Vec::new());
     }
-    let was = enabled();
+    let (was, was_bias) = (enabled(), bias_enabled());
     let mut out = Vec::new();
-    for (name, dims, transposed) in [
-        ("relu/[3, 5, 7]", [3usize, 5, 7], false),
-        ("relu/[40, 64]ᵀ", [1, 40, 64], true),
-    ] {
-        let n: usize = dims.iter().product();
-        // Rounded to quarters, so that some inputs are exactly 0 (the masked boundary).
-        let x0 = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device)
+    // Rounded to quarters, so that some inputs (and some x + b) are exactly 0 (the masked
+    // boundary).
+    let quarters = |n: usize| {
+        Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device)
             .mul_scalar(4.0)
             .round()
             .div_scalar(4.0)
-            .inner();
-        let dy = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device).inner();
-        let run = |fused: bool| {
-            set_enabled(fused);
-            let x = Tensor::<B, 1>::from_inner(x0.clone()).require_grad();
-            let x3: Tensor<B, 3> = x.clone().reshape(dims);
-            let x3 = if transposed { x3.swap_dims(1, 2) } else { x3 };
-            let y = relu(x3);
-            let dy3 = Tensor::<B, 1>::from_inner(dy.clone()).reshape(y.dims());
-            let g = (y.clone() * dy3).sum().backward();
-            let gx = x.grad(&g).map(|t| t.reshape([n]));
-            (y.inner().reshape([n]), gx)
-        };
-        let (y_f, g_f) = run(true);
-        let (y_g, g_g) = run(false);
-        set_enabled(was);
-        out.push(CheckReport::diff(
-            "fused_vs_generic/outputs",
-            name,
-            max_abs_diff(y_f, y_g),
-            tol,
-            "relu(x)".into(),
-        ));
-        let dg = match (g_f, g_g) {
-            (Some(a), Some(b)) => max_abs_diff(a, b),
-            _ => f32::INFINITY,
-        };
-        out.push(CheckReport::diff(
-            "fused_vs_generic/gradients",
-            name,
-            dg,
-            tol,
-            "x".into(),
-        ));
-    }
-    // relu(x + b) (`bias_relu`, `FPMEM_FUSED_BIAS`) against relu(rows::add_bias(x, b)): the
-    // outputs exactly, the gradients of x exactly and of b (a sum over the rows in another
-    // order) to max(tol, 1e-5) relative.
-    let was_bias = bias_enabled();
-    for (name, dims, transposed) in [
-        ("bias-relu/[3, 5, 7]", [3usize, 5, 7], false),
-        ("bias-relu/[40, 64]ᵀ", [1, 40, 64], true),
+            .inner()
+    };
+    // The bias cases compare `bias_relu` (`FPMEM_FUSED_BIAS`) with relu(rows::add_bias(x, b)):
+    // the outputs and x's gradient exactly, b's (a sum over the rows in another order) to
+    // max(tol, 1e-5) relative.
+    for (name, dims, transposed, biased) in [
+        ("relu/[3, 5, 7]", [3usize, 5, 7], false, false),
+        ("relu/[40, 64]ᵀ", [1, 40, 64], true, false),
+        ("bias-relu/[3, 5, 7]", [3, 5, 7], false, true),
+        ("bias-relu/[40, 64]ᵀ", [1, 40, 64], true, true),
     ] {
         let n: usize = dims.iter().product();
         let w = if transposed { dims[1] } else { dims[2] };
-        let x0 = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device)
-            .mul_scalar(4.0)
-            .round()
-            .div_scalar(4.0)
-            .inner();
-        // Quarters as well, so that some x + b are exactly 0.
-        let b0 = Tensor::<B, 1>::random([w], Distribution::Normal(0.0, 1.0), device)
-            .mul_scalar(4.0)
-            .round()
-            .div_scalar(4.0)
-            .inner();
+        let x0 = quarters(n);
+        let b0 = biased.then(|| quarters(w));
         let dy = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device).inner();
         let run = |fused: bool| {
-            set_enabled(true);
-            set_bias_enabled(fused);
+            if biased {
+                set_enabled(true);
+                set_bias_enabled(fused);
+            } else {
+                set_enabled(fused);
+            }
             let x = Tensor::<B, 1>::from_inner(x0.clone()).require_grad();
-            let b = Tensor::<B, 1>::from_inner(b0.clone()).require_grad();
+            let b = b0
+                .clone()
+                .map(|b| Tensor::<B, 1>::from_inner(b).require_grad());
             let x3: Tensor<B, 3> = x.clone().reshape(dims);
             let x3 = if transposed { x3.swap_dims(1, 2) } else { x3 };
-            let y = bias_relu(x3, b.clone());
+            let y = match &b {
+                Some(b) => bias_relu(x3, b.clone()),
+                None => relu(x3),
+            };
             let dy3 = Tensor::<B, 1>::from_inner(dy.clone()).reshape(y.dims());
             let g = (y.clone() * dy3).sum().backward();
             let gx = x.grad(&g).map(|t| t.reshape([n]));
-            (y.inner().reshape([n]), gx, b.grad(&g))
+            let gb = b.map(|b| b.grad(&g));
+            (y.inner().reshape([n]), gx, gb)
         };
         let (y_f, gx_f, gb_f) = run(true);
         let (y_g, gx_g, gb_g) = run(false);
@@ -462,7 +369,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             name,
             max_abs_diff(y_f, y_g),
             tol,
-            "relu(x + b)".into(),
+            if biased { "relu(x + b)" } else { "relu(x)" }.into(),
         ));
         let dx = match (gx_f, gx_g) {
             (Some(a), Some(b)) => max_abs_diff(a, b),
@@ -475,17 +382,19 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             tol,
             "x".into(),
         ));
-        let db = match (gb_f, gb_g) {
-            (Some(a), Some(b)) => max_rel_diff(a, b),
-            _ => f32::INFINITY,
-        };
-        out.push(CheckReport::diff(
-            "fused_vs_generic/gradients",
-            name,
-            db,
-            tol.max(1e-5),
-            "b, ÷ max(1, max |grad|)".into(),
-        ));
+        if biased {
+            let db = match (gb_f.flatten(), gb_g.flatten()) {
+                (Some(a), Some(b)) => max_rel_diff(a, b),
+                _ => f32::INFINITY,
+            };
+            out.push(CheckReport::diff(
+                "fused_vs_generic/gradients",
+                name,
+                db,
+                tol.max(1e-5),
+                "b, ÷ max(1, max |grad|)".into(),
+            ));
+        }
     }
     Ok(out)
 }
