@@ -28,9 +28,8 @@
 //! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
 
 use super::encoder::{MemEnc, MemEncConfig};
-use super::losses::{
-    SquareMeans, fb_head_terms_with, fb_infer_z, ortho_loss_with, sphere_normalize,
-};
+use super::fb_loss::fb_loss;
+use super::losses::{SquareMeans, fb_infer_z, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
@@ -518,28 +517,26 @@ impl<B: AutodiffBackend> Fb<B> {
             Some(m) if m.size() == n => m.clone(),
             _ => self.means.insert(SquareMeans::new(n, &self.device)).clone(),
         };
-        let t1 = fb_head_terms_with(
+        let l = fb_loss(
             &means,
             f1,
-            b.clone(),
-            m_bar.clone(),
+            f2,
+            b,
+            m_bar,
             batch.discounts.clone(),
+            cfg.ortho_coef,
         )?;
-        let t2 = fb_head_terms_with(&means, f2, b.clone(), m_bar, batch.discounts.clone())?;
-        let l_fb = t1.offdiag.clone() - t1.diag.clone() + t2.offdiag.clone() - t2.diag.clone();
-        let l_ortho = ortho_loss_with(&means, b)?;
-        let loss = l_fb.clone() + l_ortho.clone().mul_scalar(cfg.ortho_coef);
         profile::mark::<B>(&dev, "fb.forward");
-        let grads = GradientsParams::from_grads(loss.backward(), &self.nets);
+        let grads = GradientsParams::from_grads(l.loss.backward(), &self.nets);
         profile::mark::<B>(&dev, "fb.backward");
         self.nets = self.opt_fb.step(cfg.lr_fb, self.nets.clone(), grads);
         profile::mark::<B>(&dev, "fb.adam");
 
         let mut metrics = vec![
-            ("fb/loss", l_fb.inner()),
-            ("fb/offdiag", (t1.offdiag + t2.offdiag).inner()),
-            ("fb/diag", (t1.diag + t2.diag).inner()),
-            ("fb/ortho", l_ortho.inner()),
+            ("fb/loss", l.fb),
+            ("fb/offdiag", l.offdiag),
+            ("fb/diag", l.diag),
+            ("fb/ortho", l.ortho),
         ];
 
         // Actor step (continuous only), against the updated F.

@@ -5,7 +5,7 @@
 //! Polyak, `tanh(LayerNorm)`, ReLU, the bias folds). This one composes them as training does:
 //! one agent, two updates on one batch, once with the fused kernels and once with every switch
 //! off (`FPMEM_GRU_KERNEL`, `FPMEM_FUSED_OPTIM`, `FPMEM_FUSED_LN`, `FPMEM_FUSED_RELU`,
-//! `FPMEM_FUSED_BIAS`), from the same parameters and the same random draws. It reports:
+//! `FPMEM_FUSED_BIAS`, `FPMEM_FUSED_LOSS`), from the same parameters and the same random draws. It reports:
 //!
 //! - `update-1/losses`: the first update's losses (FB, its parts, the actor's), which depend
 //!   on the forward passes only;
@@ -157,7 +157,7 @@ struct Run<B: Backend> {
 
 /// The fused-kernel switches of a learning step.
 #[derive(Clone, Copy)]
-struct Switches([bool; 5]);
+struct Switches([bool; 6]);
 
 impl Switches {
     fn now() -> Self {
@@ -167,20 +167,22 @@ impl Switches {
             super::ln_tanh::enabled(),
             super::relu::enabled(),
             super::relu::bias_enabled(),
+            super::fb_loss::enabled(),
         ])
     }
 
     fn all(on: bool) -> Self {
-        Switches([on; 5])
+        Switches([on; 6])
     }
 
     fn apply(self) {
-        let [gru, optim, ln, relu, bias] = self.0;
+        let [gru, optim, ln, relu, bias, loss] = self.0;
         crate::memory::gru_fused::set_enabled(gru);
         crate::optim::set_enabled(optim);
         super::ln_tanh::set_enabled(ln);
         super::relu::set_enabled(relu);
         super::relu::set_bias_enabled(bias);
+        super::fb_loss::set_enabled(loss);
     }
 }
 

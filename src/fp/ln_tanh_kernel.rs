@@ -30,7 +30,7 @@ pub const MAX_CUBES: usize = 65_535;
 /// `Σ v` over the cube's units (every unit gets the total). `buf` holds `CUBE_DIM` values, and
 /// `CUBE_DIM` is a power of two.
 #[cube]
-fn cube_sum<F: Float>(buf: &mut SharedMemory<F>, v: F) -> F {
+pub(crate) fn cube_sum<F: Float>(buf: &mut SharedMemory<F>, v: F) -> F {
     let u = UNIT_POS as usize;
     buf[u] = v;
     sync_cube();

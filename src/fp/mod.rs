@@ -19,6 +19,9 @@ pub mod checkpoint;
 pub mod codec;
 pub mod encoder;
 pub mod fb;
+pub mod fb_loss;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod fb_loss_kernel;
 pub mod fused_check;
 pub mod hilp;
 pub mod ln_tanh;

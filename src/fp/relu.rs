@@ -60,13 +60,16 @@ static BIAS_SWITCH: Switch = Switch::new("FPMEM_FUSED_BIAS");
 
 /// `relu(x + b)` with `b: [W]` added to every row of `x: [..., W]`: one launch forward where the
 /// fused kernels are on (the bias add of the `Linear` before it folded into the ReLU pass) and,
-/// backward, the fused ReLU's mask plus `b`'s gradient as the two-stage row sum of
-/// [`crate::rows::sum_rows`]. Elsewhere `relu(rows::add_bias(x, b))`, the same function.
+/// backward two launches: the fused ReLU's mask with the first stage of `b`'s gradient (the
+/// row blocks of [`crate::rows::sum_rows`]) in one, the sum over the blocks in the other.
+/// Elsewhere `relu(rows::add_bias(x, b))`, the same function.
 ///
 /// Counted on WGPU (`scripts/launches.py`, CPU box, 2026-12-18, `--preset small`): with this
 /// and [`super::ln_tanh::linear_ln_tanh`] an FB-GRU (L = 32) learning step launches 35 kernels
-/// fewer (every `Pre`, `Head` and memory-encoder output layer folds its bias add). Not yet
-/// timed on a GPU.
+/// fewer (every `Pre`, `Head` and memory-encoder output layer folds its bias add); the first
+/// stage of the bias gradient in the backward mask's launch (2026-12-21) saves one more per
+/// biased ReLU's backward pass: 929 → 919 for FB-GRU, 471 → 461 for FB-stack. Not yet timed
+/// on a GPU.
 pub fn bias_relu<B: Backend, const D: usize>(x: Tensor<B, D>, b: Tensor<B, 1>) -> Tensor<B, D> {
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     let (x, b) = match enabled() && bias_enabled() && available::<B>() {
@@ -107,7 +110,9 @@ pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
-    use super::super::relu_kernel::{bias_relu_forward, relu_backward, relu_forward};
+    use super::super::relu_kernel::{
+        bias_relu_forward, relu_backward, relu_backward_rows, relu_forward,
+    };
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
     #[cfg(feature = "wgpu")]
@@ -181,6 +186,12 @@ mod imp {
         fn forward(x: FloatTensor<Self>, b: Option<FloatTensor<Self>>) -> FloatTensor<Self>;
         /// `dx` from the forward's output `y` and `dy`.
         fn backward(y: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
+        /// `dx` and the bias gradient `db = Σ_rows dx` (`[W]`), the sum's first stage in the
+        /// same launch as `dx`.
+        fn backward_bias(
+            y: FloatTensor<Self>,
+            dy: FloatTensor<Self>,
+        ) -> (FloatTensor<Self>, FloatTensor<Self>);
     }
 
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
@@ -243,6 +254,37 @@ mod imp {
             );
             dx
         }
+
+        fn backward_bias(y: CubeTensor<R>, dy: CubeTensor<R>) -> (CubeTensor<R>, CubeTensor<R>) {
+            let shape = y.meta.shape().clone();
+            let width = shape[shape.num_dims() - 1].max(1);
+            let rows = shape.num_elements() / width;
+            let blocks = crate::rows::row_blocks(rows);
+            let dx = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
+                y.client.clone(),
+                y.device.clone(),
+                shape,
+                y.dtype,
+            );
+            let device = dx.device.clone();
+            let partial: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([blocks, width], &device));
+            let client = y.client.clone();
+            let (count, dim) = elementwise_dims(&client, blocks * width);
+            relu_backward_rows::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                y.into_tensor_arg(),
+                dy.into_tensor_arg(),
+                dx.clone().into_tensor_arg(),
+                partial.clone().into_tensor_arg(),
+                rows,
+                width,
+                blocks,
+            );
+            let db = wrap::<Self, 2>(partial).sum_dim(0).reshape([width]);
+            (dx, prim(db))
+        }
     }
 
     /// The backward step; parents `x` and, for `N = 2`, the bias.
@@ -259,19 +301,16 @@ mod imp {
             _checkpointer: &mut Checkpointer,
         ) {
             let dy = grads.consume::<B>(&ops.node);
-            let dx = B::backward(ops.state, dy);
             let mut parents = ops.parents.into_iter();
             let n_x = parents.next().flatten();
-            if let Some(node) = parents.next().flatten() {
-                // db = Σ over every row of dx, in two stages.
-                use burn::tensor::{Shape, TensorMetadata};
-                let shape = dx.shape();
-                let w = shape[shape.num_dims() - 1].max(1);
-                let rows = shape.num_elements() / w;
-                let dx2 = B::float_reshape(dx.clone(), Shape::new([rows, w]));
-                let db = crate::rows::sum_rows(wrap::<B, 2>(dx2));
-                grads.register::<B>(node.id, prim(db));
-            }
+            let dx = match parents.next().flatten() {
+                Some(node) => {
+                    let (dx, db) = B::backward_bias(ops.state, dy);
+                    grads.register::<B>(node.id, db);
+                    dx
+                }
+                None => B::backward(ops.state, dy),
+            };
             if let Some(node) = n_x {
                 grads.register::<B>(node.id, dx);
             }

@@ -45,3 +45,43 @@ pub fn bias_relu_forward<F: Float>(
     let v = x[offset::<F>(x, pos)] + b[(pos % width) * b.stride(0)];
     y[offset::<F>(y, pos)] = select(v <= F::new(0.0), F::new(0.0), v);
 }
+
+/// [`relu_backward`] with the first stage of the bias gradient's row sum folded in: `y, dy, dx`
+/// hold `rows` rows of width `width` (any rank, through their strides), split into `blocks`
+/// blocks of `rows / blocks` consecutive rows; unit `(k, c)` (`k · width + c`, so neighbouring
+/// units read neighbouring columns) walks the rows of block `k` in column `c`, writes `dx` and
+/// `partial[k, c] = Σ dx` over its rows. The sum of `partial` over `k` is the bias gradient
+/// (the blocks of [`crate::rows::sum_rows`]).
+#[cube(launch)]
+#[allow(clippy::too_many_arguments)]
+pub fn relu_backward_rows<F: Float>(
+    y: &Tensor<F>,
+    dy: &Tensor<F>,
+    dx: &mut Tensor<F>,
+    partial: &mut Tensor<F>,
+    rows: usize,
+    width: usize,
+    blocks: usize,
+) {
+    let unit = ABSOLUTE_POS;
+    if unit >= blocks * width {
+        terminate!();
+    }
+    let k = unit / width;
+    let c = unit % width;
+    let per = rows / blocks;
+    let mut s = F::new(0.0);
+    let mut r = k * per;
+    while r < (k + 1) * per {
+        let pos = r * width + c;
+        let g = select(
+            y[offset::<F>(y, pos)] <= F::new(0.0),
+            F::new(0.0),
+            dy[offset::<F>(dy, pos)],
+        );
+        dx[offset::<F>(dx, pos)] = g;
+        s += g;
+        r += 1;
+    }
+    partial[k * partial.stride(0) + c * partial.stride(1)] = s;
+}

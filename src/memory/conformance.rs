@@ -863,9 +863,9 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
     run_all_with::<B>(device, tol, None, &mut |_| {})
 }
 
-/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`
-/// and `fused-relu` (the fused-kernel checks of the GRU, of [`crate::optim`], of
-/// [`crate::fp::ln_tanh`] and of [`crate::fp::relu`]), `fused-update` (a whole FB-GRU learning
+/// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`,
+/// `fused-relu` and `fused-loss` (the fused-kernel checks of the GRU, of [`crate::optim`], of
+/// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]), `fused-update` (a whole FB-GRU learning
 /// step, [`crate::fp::fused_check`]), `precise-matmul`, and every [`tiny_cases`] name
 /// (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
@@ -874,6 +874,7 @@ pub fn check_names() -> Vec<String> {
         "fused-optim",
         "fused-ln",
         "fused-relu",
+        "fused-loss",
         "fused-update",
         "precise-matmul",
     ]
@@ -936,6 +937,11 @@ pub fn run_all_with<B: AutodiffBackend>(
         let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;
         ln.iter().for_each(&mut *on_report);
         out.extend(ln);
+    }
+    if selected("fused-loss") {
+        let loss = crate::fp::fb_loss::check_fused::<B>(device, tol)?;
+        loss.iter().for_each(&mut *on_report);
+        out.extend(loss);
     }
     if selected("fused-update") {
         let update = crate::fp::fused_check::check_fused_update::<B>(device, tol)?;
