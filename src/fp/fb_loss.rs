@@ -285,7 +285,7 @@ mod imp {
         for CubeBackend<R, F, I, BT>
     {
         fn forward((m1, m2, c, mbar, gamma, s): &State<Self>) -> [CubeTensor<R>; 5] {
-            let device = wrap::<Self, 2>(m1.clone()).device();
+            let device = m1.device.clone();
             let parts: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([s.n, 6], &device));
             let stats: [CubeTensor<R>; 5] =
                 std::array::from_fn(|_| prim(Tensor::<Self, 1>::empty([1], &device)));
@@ -328,7 +328,7 @@ mod imp {
             (m1, m2, c, mbar, gamma, s): State<Self>,
             grad: CubeTensor<R>,
         ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
-            let device = wrap::<Self, 2>(m1.clone()).device();
+            let device = m1.device.clone();
             let empty = || prim::<Self, 2>(Tensor::<Self, 2>::empty([s.n, s.n], &device));
             let (dm1, dm2, dc): (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) =
                 (empty(), empty(), empty());

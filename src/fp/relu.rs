@@ -201,12 +201,7 @@ mod imp {
             let shape = x.meta.shape().clone();
             let len = shape.num_elements();
             let width = shape[shape.num_dims() - 1];
-            let y = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
-                x.client.clone(),
-                x.device.clone(),
-                shape,
-                x.dtype,
-            );
+            let y = empty_like(&x);
             let client = x.client.clone();
             let (count, dim) = elementwise_dims(&client, len);
             match b {
@@ -233,14 +228,8 @@ mod imp {
         }
 
         fn backward(y: CubeTensor<R>, dy: CubeTensor<R>) -> CubeTensor<R> {
-            let shape = y.meta.shape().clone();
-            let len = shape.num_elements();
-            let dx = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
-                y.client.clone(),
-                y.device.clone(),
-                shape,
-                y.dtype,
-            );
+            let len = y.meta.shape().num_elements();
+            let dx = empty_like(&y);
             let client = y.client.clone();
             let (count, dim) = elementwise_dims(&client, len);
             relu_backward::launch::<F, R>(
@@ -260,14 +249,8 @@ mod imp {
             let width = shape[shape.num_dims() - 1].max(1);
             let rows = shape.num_elements() / width;
             let blocks = crate::rows::row_blocks(rows);
-            let dx = burn_cubecl::ops::numeric::empty_device_dtype::<R>(
-                y.client.clone(),
-                y.device.clone(),
-                shape,
-                y.dtype,
-            );
-            let device = dx.device.clone();
-            let partial: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([blocks, width], &device));
+            let dx = empty_like(&y);
+            let partial: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([blocks, width], &y.device));
             let client = y.client.clone();
             let (count, dim) = elementwise_dims(&client, blocks * width);
             relu_backward_rows::launch::<F, R>(
@@ -285,6 +268,16 @@ mod imp {
             let db = wrap::<Self, 2>(partial).sum_dim(0).reshape([width]);
             (dx, prim(db))
         }
+    }
+
+    /// A new tensor of `t`'s shape and type on its device.
+    fn empty_like<R: CubeRuntime>(t: &CubeTensor<R>) -> CubeTensor<R> {
+        burn_cubecl::ops::numeric::empty_device_dtype::<R>(
+            t.client.clone(),
+            t.device.clone(),
+            t.meta.shape().clone(),
+            t.dtype,
+        )
     }
 
     /// The backward step; parents `x` and, for `N = 2`, the bias.

@@ -863,11 +863,14 @@ pub fn run_all<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<Vec<C
     run_all_with::<B>(device, tol, None, &mut |_| {})
 }
 
+/// One of [`run_all_with`]'s backend-level checks: its name and the check on a device `D`.
+type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
+
 /// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`,
 /// `fused-relu` and `fused-loss` (the fused-kernel checks of the GRU, of [`crate::optim`], of
-/// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]), `fused-update` (a whole FB-GRU learning
-/// step, [`crate::fp::fused_check`]), `precise-matmul`, and every [`tiny_cases`] name
-/// (`gru`, `s4d`, `transformer/sigma`, …).
+/// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]),
+/// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]),
+/// `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
         "fused-gru",
@@ -919,39 +922,24 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    if selected("fused-gru") {
-        out = check_fused_gru::<B>(device, tol)?;
-        out.iter().for_each(&mut *on_report);
-    }
-    if selected("fused-optim") {
-        let optim = crate::optim::check_fused::<B>(device, tol)?;
-        optim.iter().for_each(&mut *on_report);
-        out.extend(optim);
-    }
-    if selected("fused-relu") {
-        let relu = crate::fp::relu::check_fused::<B>(device, tol)?;
-        relu.iter().for_each(&mut *on_report);
-        out.extend(relu);
-    }
-    if selected("fused-ln") {
-        let ln = crate::fp::ln_tanh::check_fused::<B>(device, tol)?;
-        ln.iter().for_each(&mut *on_report);
-        out.extend(ln);
-    }
-    if selected("fused-loss") {
-        let loss = crate::fp::fb_loss::check_fused::<B>(device, tol)?;
-        loss.iter().for_each(&mut *on_report);
-        out.extend(loss);
-    }
-    if selected("fused-update") {
-        let update = crate::fp::fused_check::check_fused_update::<B>(device, tol)?;
-        update.iter().for_each(&mut *on_report);
-        out.extend(update);
-    }
-    if selected("precise-matmul") {
-        let mm = crate::matmul::check_precise::<B>(device, tol)?;
-        mm.iter().for_each(&mut *on_report);
-        out.extend(mm);
+    let checks: [NamedCheck<B::Device>; 7] = [
+        ("fused-gru", check_fused_gru::<B>),
+        ("fused-optim", crate::optim::check_fused::<B>),
+        ("fused-relu", crate::fp::relu::check_fused::<B>),
+        ("fused-ln", crate::fp::ln_tanh::check_fused::<B>),
+        ("fused-loss", crate::fp::fb_loss::check_fused::<B>),
+        (
+            "fused-update",
+            crate::fp::fused_check::check_fused_update::<B>,
+        ),
+        ("precise-matmul", crate::matmul::check_precise::<B>),
+    ];
+    for (name, check) in checks {
+        if selected(name) {
+            let reports = check(device, tol)?;
+            reports.iter().for_each(&mut *on_report);
+            out.extend(reports);
+        }
     }
     for case in tiny_cases().into_iter().filter(|c| selected(&c.name)) {
         let model = case.config.init::<B>(device)?;
