@@ -4,9 +4,9 @@
 # runs lower.) The reduced POPGym experiment on StatelessCartPoleHard, FB-GRU, seeds $SEEDS
 # (default 0–7), side by side on one machine: ndarray on cores $NDCORES (default 4..; all its
 # runs at once, $NJOBS in parallel), and on cores $CUDACORES (default 0–3) four CUDA variants
-# one after another — the default, `FPMEM_MATMUL=cublas` (cuBLAS products), `FPMEM_TF32=off` (the memory model's own products in full
-# f32: the GRU's hidden-side products, forward and backward; `Linear` layers stay TF32, see
-# `src/matmul/mod.rs`) and `FPMEM_GRU_KERNEL=generic` (Burn's ops for the GRU loop in place of
+# one after another — the default, `FPMEM_MATMUL=cublas` (cuBLAS products), `FPMEM_TF32=off` (every product of the update in full
+# f32: the GRU's hidden-side products, the `Pre`/`Head` layers and the FB losses' `F Bᵀ`,
+# forward and backward; see `src/matmul/mod.rs`) and `FPMEM_GRU_KERNEL=generic` (Burn's ops for the GRU loop in place of
 # the fused kernels) — each with its runs one at a time ($CJOBS, default 1: on 2026-12-15 six
 # runs in one process sharing the GPU made ≈ 61 learning steps per second in all, where one at a
 # time had made ≈ 210 on 2026-12-14). Everything stops at $SECS seconds (default 170); the run

@@ -497,9 +497,8 @@ impl<B: AutodiffBackend> Fb<B> {
             }
         };
         let b_bar = target.b.forward(batch.next_goals.clone().inner());
-        let m_bar = f1_bar
-            .matmul(b_bar.clone().transpose())
-            .min_pair(f2_bar.matmul(b_bar.transpose()));
+        let m_bar = crate::matmul::matmul(f1_bar, b_bar.clone().transpose())
+            .min_pair(crate::matmul::matmul(f2_bar, b_bar.transpose()));
         let m_bar = Tensor::<B, 2>::from_inner(m_bar);
         let dev = batch.discounts.device();
         profile::mark::<B>(&dev, "target");

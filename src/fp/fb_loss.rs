@@ -125,9 +125,9 @@ pub fn fb_loss<B: AutodiffBackend>(
     }
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     if enabled() && available::<B>() {
-        let m1 = f1.clone().matmul(b.clone().transpose());
-        let m2 = f2.clone().matmul(b.clone().transpose());
-        let c = b.clone().matmul(b.clone().transpose());
+        let m1 = crate::matmul::matmul(f1.clone(), b.clone().transpose());
+        let m2 = crate::matmul::matmul(f2.clone(), b.clone().transpose());
+        let c = crate::matmul::matmul(b.clone(), b.clone().transpose());
         let inputs = (m1, m2, c, m_bar.clone(), gamma.clone());
         if let Ok((loss, [fb, offdiag, diag, ortho])) = imp::dispatch::<B>(inputs, ortho_coef) {
             return Ok(FbLoss {

@@ -120,7 +120,7 @@ pub fn fb_head_terms<B: Backend>(
     m_target: Tensor<B, 2>,
     gamma: Tensor<B, 2>,
 ) -> FbLossTerms<B> {
-    let m = f.matmul(b.transpose());
+    let m = crate::matmul::matmul(f, b.transpose());
     let means = SquareMeans::new(m.dims()[0], &m.device());
     head_terms(&means, m, m_target, gamma)
 }
@@ -136,7 +136,7 @@ pub fn fb_head_terms_with<B: Backend>(
     m_target: Tensor<B, 2>,
     gamma: Tensor<B, 2>,
 ) -> Result<FbLossTerms<B>> {
-    let m = f.matmul(b.transpose());
+    let m = crate::matmul::matmul(f, b.transpose());
     means.check(&m)?;
     Ok(head_terms(means, m, m_target, gamma))
 }
@@ -180,7 +180,7 @@ pub fn ortho_loss_with<B: Backend>(
 }
 
 fn ortho<B: Backend>(means: &SquareMeans<B>, b: Tensor<B, 2>) -> Tensor<B, 1> {
-    let cov = b.clone().matmul(b.transpose());
+    let cov = crate::matmul::matmul(b.clone(), b.transpose());
     means.offdiag_unchecked(cov.clone().powi_scalar(2)) - means.diag_unchecked(cov).mul_scalar(2.0)
 }
 

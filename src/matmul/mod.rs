@@ -17,9 +17,12 @@
 //! weighted values (`src/memory/transformer.rs`), and the GRU's hidden-side products (the generic
 //! cell's `h W_hh`, the fused path's per-step products and its `dW_hh`; `src/memory/gru.rs`,
 //! `gru_fused.rs`), so that with TF32 off the fused kernels are compared against an f32 reference
-//! (the persistent kernels compute in f32 throughout). `Linear` layers stay on Burn's matmul (they
-//! compute the same rows in both modes). On every other backend — ndarray, the fusion backends,
-//! or operands whose batch dimensions differ (broadcast) — [`matmul`] is `Tensor::matmul`.
+//! (the persistent kernels compute in f32 throughout). The learning steps' other products go
+//! through [`matmul`] as well — the `Pre`/`Head` layers ([`crate::rows::linear`]) and the FB
+//! losses' `F Bᵀ`, `B Bᵀ` (`crate::fp`) — so that with TF32 off every product of an update is
+//! full f32 (the question whether TF32 changes what a run learns, `benches/gpu/learns.sh`).
+//! On every other backend — ndarray, the fusion backends, or operands whose batch dimensions
+//! differ (broadcast) — [`matmul`] is `Tensor::matmul`.
 //!
 //! Which kernel runs a product while TF32 is on is [`Kernel`]: Burn's own choice by default,
 //! one of cubek's named kernels, or fpmem's own [`Kernel::Tile`] (`tile_kernel.rs`), chosen for
