@@ -16,8 +16,10 @@
 //!
 //! Counted on WGPU (`scripts/launches.py`, CPU box, 2026-12-21, `--preset small`): an FB-GRU
 //! (L = 32) learning step launches 999 kernels with the tensor-op form and 929 with this one,
-//! an FB-stack step 541 and 471 (each 70 fewer). Not yet timed on a GPU; on by default (the
-//! same function), `FPMEM_FUSED_LOSS=generic` switches it off.
+//! an FB-stack step 541 and 471 (each 70 fewer). On an H100 (2026-12-21, BENCHMARKS.md) the
+//! time it saves is within the noise of 5-step medians (FB-stack 15.00 against 14.48 ms without
+//! it, FB-GRU 30.20 against 30.62). On by default (the same function);
+//! `FPMEM_FUSED_LOSS=generic` switches it off.
 
 use burn::tensor::Tensor;
 use burn::tensor::backend::AutodiffBackend;
@@ -104,24 +106,16 @@ pub fn fb_loss<B: AutodiffBackend>(
         got: format!("{got:?}"),
     };
     let d = b.dims()[1];
-    for (what, f) in [("F₁", &f1), ("F₂", &f2), ("B", &b)] {
-        if f.dims() != [n, d] {
-            return Err(shape(what, format!("[{n}, {d}]"), f.dims().to_vec()));
+    for (what, got, expected) in [
+        ("F₁", f1.dims(), [n, d]),
+        ("F₂", f2.dims(), [n, d]),
+        ("B", b.dims(), [n, d]),
+        ("target M̄", m_bar.dims(), [n, n]),
+        ("discounts", gamma.dims(), [n, 1]),
+    ] {
+        if got != expected {
+            return Err(shape(what, format!("{expected:?}"), got.to_vec()));
         }
-    }
-    if m_bar.dims() != [n, n] {
-        return Err(shape(
-            "target M̄",
-            format!("[{n}, {n}]"),
-            m_bar.dims().to_vec(),
-        ));
-    }
-    if gamma.dims() != [n, 1] {
-        return Err(shape(
-            "discounts",
-            format!("[{n}, 1]"),
-            gamma.dims().to_vec(),
-        ));
     }
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     if enabled() && available::<B>() {
@@ -240,7 +234,8 @@ mod imp {
         )
     }
 
-    /// The means' weights `w_off = 1 / (N(N − 1))` (0 for `N = 1`), `w_diag = 1 / N`, and λ.
+    /// The means' weights `w_off = 1 / (N(N − 1))`, `w_diag = 1 / N` (the divisors of
+    /// [`SquareMeans`]; `w_off` is read only off the diagonal, so never for `N = 1`), and λ.
     #[derive(Debug, Clone, Copy)]
     pub(super) struct Scalars {
         n: usize,
@@ -251,11 +246,11 @@ mod imp {
 
     impl Scalars {
         fn new(n: usize, coef: f64) -> Self {
-            let pairs = (n * n.saturating_sub(1)).max(1) as f64;
+            let (pairs, count) = super::super::losses::mean_divisors(n);
             Scalars {
                 n,
-                w_off: if n > 1 { (1.0 / pairs) as f32 } else { 0.0 },
-                w_diag: (1.0 / n.max(1) as f64) as f32,
+                w_off: (1.0 / pairs) as f32,
+                w_diag: (1.0 / count) as f32,
                 coef: coef as f32,
             }
         }
@@ -470,4 +465,47 @@ pub fn check_fused<B: AutodiffBackend>(
         ));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::{Autodiff, NdArray};
+
+    type B = Autodiff<NdArray>;
+
+    /// Each input of the wrong shape is named in the error, with the shape it should have.
+    #[test]
+    fn wrong_shapes_are_errors_naming_the_input() {
+        let dev = Default::default();
+        let (n, d) = (3, 2);
+        let t = |r: usize, c: usize| Tensor::<B, 2>::zeros([r, c], &dev);
+        let means = SquareMeans::<B>::new(n, &dev);
+        let call = |f2: Tensor<B, 2>, m_bar: Tensor<B, 2>, gamma: Tensor<B, 2>| {
+            fb_loss(&means, t(n, d), f2, t(n, d), m_bar, gamma, 1.0).map(|_| ())
+        };
+        assert!(call(t(n, d), t(n, n), t(n, 1)).is_ok());
+        for (err, what, expected) in [
+            (call(t(n, d + 1), t(n, n), t(n, 1)), "FB loss F₂", "[3, 2]"),
+            (
+                call(t(n, d), t(n, n + 1), t(n, 1)),
+                "FB loss target M̄",
+                "[3, 3]",
+            ),
+            (
+                call(t(n, d), t(n, n), t(n, 2)),
+                "FB loss discounts",
+                "[3, 1]",
+            ),
+        ] {
+            match err {
+                Err(Error::Shape {
+                    what: w,
+                    expected: e,
+                    ..
+                }) => assert_eq!((w.as_str(), e.as_str()), (what, expected)),
+                other => panic!("{what}: expected a shape error, got {other:?}"),
+            }
+        }
+    }
 }

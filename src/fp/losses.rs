@@ -17,6 +17,12 @@ pub fn diag_mean<B: Backend>(m: Tensor<B, 2>) -> Tensor<B, 1> {
     SquareMeans::new(n, &m.device()).diag_unchecked(m)
 }
 
+/// The divisors of [`SquareMeans`]' means for `[n, n]` matrices: the `n(n − 1)` off-diagonal
+/// entries and the `n` diagonal ones (each at least 1).
+pub(crate) fn mean_divisors(n: usize) -> (f64, f64) {
+    ((n * n.saturating_sub(1)).max(1) as f64, n.max(1) as f64)
+}
+
 /// The weights of the two means over an `[N, N]` matrix that the FB losses take: `diag = I / N`
 /// and `offdiag = (1 − I) / (N(N−1))`, so that `mean_i M_ii = Σ M ⊙ diag` and
 /// `mean_{i≠j} M_ij = Σ M ⊙ offdiag` (one product and one sum each). Built once and reused
@@ -48,10 +54,10 @@ impl<B: Backend> SquareMeans<B> {
     /// The weights for `[n, n]` matrices (`n ≥ 2`; for `n = 1` the off-diagonal weights are 0).
     pub fn new(n: usize, device: &B::Device) -> Self {
         let eye = Tensor::<B, 2>::eye(n, device);
-        let pairs = (n * n.saturating_sub(1)).max(1) as f64;
+        let (pairs, count) = mean_divisors(n);
         let offdiag = eye.clone().neg().add_scalar(1.0).div_scalar(pairs);
         SquareMeans {
-            diag: eye.div_scalar(n.max(1) as f64),
+            diag: eye.div_scalar(count),
             offdiag,
             n,
         }

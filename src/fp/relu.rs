@@ -68,8 +68,8 @@ static BIAS_SWITCH: Switch = Switch::new("FPMEM_FUSED_BIAS");
 /// and [`super::ln_tanh::linear_ln_tanh`] an FB-GRU (L = 32) learning step launches 35 kernels
 /// fewer (every `Pre`, `Head` and memory-encoder output layer folds its bias add); the first
 /// stage of the bias gradient in the backward mask's launch (2026-12-21) saves one more per
-/// biased ReLU's backward pass: 929 → 919 for FB-GRU, 471 → 461 for FB-stack. Not yet timed
-/// on a GPU.
+/// biased ReLU's backward pass: 929 → 919 for FB-GRU, 471 → 461 for FB-stack. On an H100
+/// (2026-12-21, BENCHMARKS.md) the folding's gain is within the noise of 5-step medians.
 pub fn bias_relu<B: Backend, const D: usize>(x: Tensor<B, D>, b: Tensor<B, 1>) -> Tensor<B, D> {
     #[cfg(any(feature = "cuda", feature = "wgpu"))]
     let (x, b) = match enabled() && bias_enabled() && available::<B>() {
