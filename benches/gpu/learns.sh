@@ -12,25 +12,38 @@
 # time had made ≈ 210 on 2026-12-14). Everything stops at $SECS seconds (default 170); the run
 # directories come back as $OUT/learns.tgz (checkpoints excluded), `fpmem report` makes the
 # tables.
+#
+# $VARIANTS replaces the four CUDA variants: space-separated words `NAME[@SEEDS][:K=V,K=V...]`,
+# run in order, each in $OUT/learns/cuda-NAME with its seeds (default $SEEDS) and settings, e.g.
+# `VARIANTS="burn@0,1,2:FPMEM_TF32=off,FPMEM_GRU_KERNEL=generic default@6,7"`. $NDSEEDS (default
+# $SEEDS) are the ndarray run's seeds. The setting `NOFUSED` stands for every fused kernel and
+# TF32 off (Burn's stock CUDA ops throughout): `VARIANTS="stock:NOFUSED"`.
 source "$(dirname "$0")/setup.sh"
 SEEDS=${SEEDS:-0,1,2,3,4,5,6,7}
 N=$(nproc)
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
-exp() { # exp DIR BACKEND JOBS [ENV...]
-  local dir=$1 backend=$2 jobs=$3; shift 3
+NOFUSED=FPMEM_TF32=off,FPMEM_GRU_KERNEL=generic,FPMEM_FUSED_OPTIM=off,FPMEM_FUSED_LN=off,FPMEM_FUSED_RELU=off,FPMEM_FUSED_BIAS=off,FPMEM_FUSED_LOSS=off
+VARIANTS=${VARIANTS:-default:FPMEM_TF32=on cublas:FPMEM_MATMUL=cublas f32:FPMEM_TF32=off generic:FPMEM_GRU_KERNEL=generic}
+exp() { # exp DIR BACKEND JOBS SEEDS [ENV...]
+  local dir=$1 backend=$2 jobs=$3 seeds=$4; shift 4
   env "$@" "$BIN/fpmem" experiment popgym --preset reduced --steps "${STEPS:-2000}" \
-      --envs StatelessCartPoleHard --methods fb-gru --seeds "$SEEDS" --episodes 500 \
+      --envs StatelessCartPoleHard --methods fb-gru --seeds "$seeds" --episodes 500 \
       --jobs "$jobs" --backend "$backend" --out "$OUT/learns/$dir" > "$OUT/learns-$dir.log" 2>&1
 }
 log "start"
-export -f exp; export BIN OUT SEEDS STEPS
-timeout "${SECS:-170}" taskset -c "${NDCORES:-4-$((N - 1))}" bash -c "exp ndarray ndarray ${NJOBS:-8}" &
+# `variant WORD`: one CUDA variant of $VARIANTS (see the header).
+variant() {
+  local word=$1 name seeds settings
+  name=${word%%:*}; settings=; [ "$name" = "$word" ] || settings=${word#*:}
+  seeds=$SEEDS; case $name in *@*) seeds=${name#*@}; name=${name%%@*} ;; esac
+  settings=${settings//NOFUSED/$NOFUSED}
+  exp "cuda-$name" cuda "${CJOBS:-1}" "$seeds" ${settings//,/ }
+}
+export -f exp variant; export BIN OUT SEEDS STEPS NOFUSED
+timeout "${SECS:-170}" taskset -c "${NDCORES:-4-$((N - 1))}" \
+    bash -c "exp ndarray ndarray ${NJOBS:-8} ${NDSEEDS:-$SEEDS}" &
 (
-  timeout "${SECS:-170}" taskset -c "${CUDACORES:-0-3}" bash -c '
-    exp cuda-default cuda "${CJOBS:-1}" FPMEM_TF32=on
-    exp cuda-cublas cuda "${CJOBS:-1}" FPMEM_MATMUL=cublas
-    exp cuda-f32 cuda "${CJOBS:-1}" FPMEM_TF32=off
-    exp cuda-generic cuda "${CJOBS:-1}" FPMEM_GRU_KERNEL=generic'
+  timeout "${SECS:-170}" taskset -c "${CUDACORES:-0-3}" bash -c "for v in $VARIANTS; do variant \$v; done"
 ) &
 wait
 log "ended"
