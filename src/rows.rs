@@ -106,10 +106,30 @@ pub fn linear_product<B: Backend, const D: usize>(
     layer: &burn::nn::Linear<B>,
     x: Tensor<B, D>,
 ) -> Tensor<B, D> {
+    product_rows(x, layer.weight.val())
+}
+
+/// [`linear`] with the weight `w: [in, out]` and bias `b: [out]` given as tensors, for layers
+/// that build their weight (the Transformer's σ-reparameterised `W·γ/σ̂`): `x: [..., in]` →
+/// `[..., out]`, the same function as `burn::tensor::module::linear(x, w, b)`.
+pub fn linear_with<B: Backend, const D: usize>(
+    x: Tensor<B, D>,
+    w: Tensor<B, 2>,
+    b: Option<Tensor<B, 1>>,
+) -> Tensor<B, D> {
+    let y = product_rows(x, w);
+    match b {
+        Some(b) => add_bias(y, b),
+        None => y,
+    }
+}
+
+/// `x W` over the flattened rows of `x: [..., in]` (split into row blocks from [`SPLIT_ROWS`]
+/// rows on; [`linear`]).
+fn product_rows<B: Backend, const D: usize>(x: Tensor<B, D>, w: Tensor<B, 2>) -> Tensor<B, D> {
     let dims = x.dims();
     let d_in = dims[D - 1];
     let rows = dims[..D - 1].iter().product::<usize>();
-    let w = layer.weight.val();
     let d_out = w.dims()[1];
     let s = row_blocks(rows);
     let y = if rows >= SPLIT_ROWS

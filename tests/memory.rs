@@ -807,3 +807,28 @@ fn matmul_is_tensor_matmul_on_ndarray() {
     assert_eq!(got, want);
     assert_eq!(values(broadcast), values(a.matmul(b1)));
 }
+
+/// The fused S4D convolution kernel (`fpmem::memory::s4d_fused`) against its tensor-op form on
+/// WGPU/llvmpipe: `K` and all seven parameter gradients, small and paper-like windows, forward
+/// and reversed; then the S4D model's conformance checks (which run through the fused kernel
+/// there) on the same backend.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_s4d_kernel_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    W::seed(&device, 11);
+    let reports = fpmem::memory::s4d_fused::check_fused::<W>(&device, 1e-5).unwrap();
+    assert_eq!(
+        reports.len(),
+        8,
+        "2 shapes × forward/reversed × K, gradients"
+    );
+    assert_all_passed(&reports);
+    assert!(fpmem::memory::s4d_fused::enabled());
+    let only = ["s4d".to_string()];
+    let reports = conformance::run_all_with::<W>(&device, 1e-4, Some(&only), &mut |_| {}).unwrap();
+    assert!(!reports.is_empty());
+    assert_all_passed(&reports);
+}

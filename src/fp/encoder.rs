@@ -90,7 +90,9 @@ impl<B: Backend> MemEnc<B> {
     ) -> Result<Tensor<B, 2>> {
         let state = self.core.init_state_at(first_step);
         let state = match prefix {
-            Some(p) if p.dims()[1] > 0 => self.core.forward_sequence(self.pre.forward(p), state)?.1,
+            Some(p) if p.dims()[1] > 0 => self
+                .core
+                .forward_sequence_state(self.pre.forward(p), state)?,
             _ => state,
         };
         Ok(self.step(last, state)?.0)

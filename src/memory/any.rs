@@ -339,6 +339,27 @@ impl<B: Backend> MemoryModel<B> for AnyMemory<B> {
         }
     }
 
+    fn forward_sequence_state(&self, x: Tensor<B, 3>, state: AnyState<B>) -> Result<AnyState<B>> {
+        match (self, state) {
+            (AnyMemory::Gru(m), AnyState::Gru(s)) => {
+                m.forward_sequence_state(x, s).map(AnyState::Gru)
+            }
+            (AnyMemory::S4d(m), AnyState::S4d(s)) => {
+                m.forward_sequence_state(x, s).map(AnyState::S4d)
+            }
+            (AnyMemory::Transformer(m), AnyState::Transformer(s)) => {
+                m.forward_sequence_state(x, s).map(AnyState::Transformer)
+            }
+            (AnyMemory::Stack(m), AnyState::Stack(s)) => {
+                m.forward_sequence_state(x, s).map(AnyState::Stack)
+            }
+            (AnyMemory::NoMemory(m), AnyState::NoMemory(s)) => {
+                m.forward_sequence_state(x, s).map(AnyState::NoMemory)
+            }
+            (m, s) => Err(mismatch(m.kind(), s.kind())),
+        }
+    }
+
     fn step(&self, x: Tensor<B, 2>, state: AnyState<B>) -> Result<(Tensor<B, 2>, AnyState<B>)> {
         dispatch!(self, state, |m, s| m.step(x, s))
     }

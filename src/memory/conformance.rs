@@ -8,7 +8,7 @@
 //! |---|---|
 //! | `step_vs_sequence/{zero,carried,offset}` | `L` calls of `step` ≡ one `forward_sequence` (outputs and final state) from a zero state, from a state carried over a prefix, and from `init_state_at` with per-row episode steps |
 //! | `split_sequence` | `forward_sequence(x[0..L])` ≡ `forward_sequence(x[0..p])` then `forward_sequence(x[p..L])` from the carried state |
-//! | `outputs_only` | `forward_sequence_outputs` ≡ `forward_sequence(..).0`, and `forward_sequence_last` ≡ its last row for `L` tokens and for 1 (from a carried state) |
+//! | `outputs_only` | `forward_sequence_outputs` ≡ `forward_sequence(..).0`, `forward_sequence_last` ≡ its last row for `L` tokens and for 1, and `forward_sequence_state` ≡ `forward_sequence(..).1` (from a carried state) |
 //! | `causality` | changing input `t` changes no output before `t` (and does change output `t`) |
 //! | `batch_invariance` | a batch of one gives the same result as its row in a larger batch |
 //! | `state_shapes` | state tensor shapes = `state_shapes(N, steps)` after init, steps and sequences |
@@ -358,8 +358,9 @@ pub fn check_split_sequence<B: Backend, M: MemoryModel<B>>(
     ))
 }
 
-/// `forward_sequence_outputs` ≡ `forward_sequence(..).0`, and `forward_sequence_last` ≡ its
-/// last row (for the whole sequence and for its first token alone), from a carried state.
+/// `forward_sequence_outputs` ≡ `forward_sequence(..).0`, `forward_sequence_last` ≡ its
+/// last row (for the whole sequence and for its first token alone), and
+/// `forward_sequence_state` ≡ `forward_sequence(..).1`, from a carried state.
 ///
 /// # Errors
 /// Propagates an error of the model.
@@ -372,9 +373,10 @@ pub fn check_outputs_only<B: Backend, M: MemoryModel<B>>(
 ) -> Result<CheckReport> {
     let (s0, _) = start_state(model, Start::Carried, shape, device)?;
     let x = randn([shape.batch, shape.len, model.input_width()], device);
-    let (y, _) = model.forward_sequence(x.clone(), s0.clone())?;
+    let (y, s1) = model.forward_sequence(x.clone(), s0.clone())?;
     let y2 = model.forward_sequence_outputs(x.clone(), s0.clone())?;
     let d = max_abs_diff(y.clone(), y2);
+    let d_state = state_diff(&s1, &model.forward_sequence_state(x.clone(), s0.clone())?);
     // The last output alone, for the whole sequence and for its first token only (a frame
     // stack takes another path when the sequence is shorter than its k frames).
     let [n, l, h] = y.dims();
@@ -385,9 +387,12 @@ pub fn check_outputs_only<B: Backend, M: MemoryModel<B>>(
     Ok(CheckReport::diff(
         "outputs_only",
         name,
-        nan_max(d, nan_max(d_last, d_first)),
+        nan_max(nan_max(d, d_state), nan_max(d_last, d_first)),
         tol,
-        format!("outputs {d:.2e}, last output {d_last:.2e}, of the first token {d_first:.2e}"),
+        format!(
+            "outputs {d:.2e}, last output {d_last:.2e}, of the first token {d_first:.2e}, \
+             state alone {d_state:.2e}"
+        ),
     ))
 }
 
@@ -869,7 +874,8 @@ type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
 /// The names [`run_all_with`]'s `only` filter accepts: `fused-gru`, `fused-optim`, `fused-ln`,
 /// `fused-relu` and `fused-loss` (the fused-kernel checks of the GRU, of [`crate::optim`], of
 /// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]),
-/// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]),
+/// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]), `fused-s4d`
+/// (the S4D convolution kernel, [`crate::memory::s4d_fused`]),
 /// `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
@@ -879,6 +885,7 @@ pub fn check_names() -> Vec<String> {
         "fused-relu",
         "fused-loss",
         "fused-update",
+        "fused-s4d",
         "precise-matmul",
     ]
     .into_iter()
@@ -922,7 +929,7 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    let checks: [NamedCheck<B::Device>; 7] = [
+    let checks: [NamedCheck<B::Device>; 8] = [
         ("fused-gru", check_fused_gru::<B>),
         ("fused-optim", crate::optim::check_fused::<B>),
         ("fused-relu", crate::fp::relu::check_fused::<B>),
@@ -932,6 +939,7 @@ pub fn run_all_with<B: AutodiffBackend>(
             "fused-update",
             crate::fp::fused_check::check_fused_update::<B>,
         ),
+        ("fused-s4d", crate::memory::s4d_fused::check_fused::<B>),
         ("precise-matmul", crate::matmul::check_precise::<B>),
     ];
     for (name, check) in checks {

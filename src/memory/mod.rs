@@ -45,6 +45,9 @@ mod gru_tile_backward;
 mod gru_tile_kernel;
 pub mod identity;
 pub mod s4d;
+pub mod s4d_fused;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod s4d_kernel;
 pub mod transformer;
 
 pub use any::{AnyMemory, AnyState, MemoryConfig};
@@ -152,6 +155,16 @@ pub trait MemoryModel<B: Backend>: Module<B> {
         let y = self.forward_sequence_outputs(x, state)?;
         let h = y.dims()[2];
         Ok(y.narrow(1, l - 1, 1).reshape([n, h]))
+    }
+
+    /// The state after [`forward_sequence`](Self::forward_sequence), without its outputs
+    /// (what a split window pass needs of its prefix). Models may skip the top layer's
+    /// outputs here (the S4D does).
+    ///
+    /// # Errors
+    /// As [`forward_sequence`](Self::forward_sequence).
+    fn forward_sequence_state(&self, x: Tensor<B, 3>, state: Self::State) -> Result<Self::State> {
+        Ok(self.forward_sequence(x, state)?.1)
     }
 
     /// Advances the state by one token.

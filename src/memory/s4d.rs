@@ -17,13 +17,21 @@
 //! out = GLU(Linear(H, 2H)(GELU(y)))   (exact erf GELU; GLU(a, b) = a ⊙ σ(b))
 //! ```
 //!
+//! The kernel `K` comes from the parameters in one fused launch (and one backward) on the raw
+//! CubeCL backends ([`super::s4d_fused`], `FPMEM_FUSED_S4D`), else in tensor ops
+//! ([`kernel_generic`], the reference).
+//!
 //! [`forward_sequence`](MemoryModel::forward_sequence) uses the convolution form (a Toeplitz
 //! matmul, `O(L²·H)` per row, fine for L ≤ a few hundred; Burn 0.21 has no differentiable FFT);
-//! [`step`](MemoryModel::step) uses the recurrence. The convolution's matmuls go through
+//! [`step`](MemoryModel::step) uses the recurrence, and
+//! [`forward_sequence_last`](MemoryModel::forward_sequence_last) (all a window encoder keeps)
+//! runs the top layer for the last token only: `y_{L−1} = Σ_s K_{L−1−s} u_s + D u_{L−1}` is one
+//! weighted sum over the window, and GELU/GLU then act on `[N, H]`. The convolution's matmuls go through
 //! [`crate::matmul::matmul`] (TF32 on CUDA by default, full f32 with `FPMEM_TF32=off`, which
 //! the CUDA conformance checks use). No residual or norm inside a layer; layers
 //! are stacked directly.
 
+use super::s4d_fused::Params;
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_state_shape,
     check_step, ensure, flatten,
@@ -177,6 +185,55 @@ fn ramp<B: Backend>(start: usize, end: usize, device: &B::Device) -> Tensor<B, 1
     Tensor::<B, 1, Int>::arange(start as i64..end as i64, device).float()
 }
 
+/// ZOH discretisation of a layer's parameters (module doc).
+fn discretize<B: Backend>(p: &Params<B>) -> Discrete<B> {
+    let dt = p.log_dt.clone().exp().unsqueeze_dim::<2>(1); // [H, 1]
+    let a_re = p.a_re_log.clone().exp().neg();
+    let a_im = p.a_im.clone();
+    let dta_re = a_re.clone() * dt.clone();
+    let dta_im = a_im.clone() * dt;
+    let mag = dta_re.clone().exp();
+    let abar_re = mag.clone() * dta_im.clone().cos();
+    let abar_im = mag * dta_im.clone().sin();
+    // (Ā − 1) / A = (Ā − 1)·conj(A) / |A|²   (A ≠ 0 because A_re < 0)
+    let num_re = abar_re.clone().sub_scalar(1.0);
+    let num_im = abar_im.clone();
+    let den = a_re.clone().square() + a_im.clone().square();
+    let q_re = (num_re.clone() * a_re.clone() + num_im.clone() * a_im.clone()) / den.clone();
+    let q_im = (num_im * a_re - num_re * a_im) / den;
+    let (bbar_re, bbar_im) = cmul((p.b_re.clone(), p.b_im.clone()), (q_re, q_im));
+    Discrete {
+        dta_re,
+        dta_im,
+        abar_re,
+        abar_im,
+        bbar_re,
+        bbar_im,
+        c_re: p.c_re.clone(),
+        c_im: p.c_im.clone(),
+    }
+}
+
+/// The convolution kernel of a layer's parameters in tensor ops: `[H, L]`, `K[h, e(l)]` with
+/// `e(l) = l`, or `L − 1 − l` when `reverse` (the reference of [`super::s4d_fused`]).
+pub(crate) fn kernel_generic<B: Backend>(p: &Params<B>, l: usize, reverse: bool) -> Tensor<B, 2> {
+    let disc = discretize(p);
+    let [h, _] = disc.c_re.dims();
+    let device = disc.c_re.device();
+    let (w_re, w_im) = cmul((disc.c_re, disc.c_im), (disc.bbar_re, disc.bbar_im));
+    let exps = ramp::<B>(0, l, &device);
+    let exps = if reverse {
+        exps.neg().add_scalar((l - 1) as f64)
+    } else {
+        exps
+    };
+    let (e_re, e_im) = powers(&disc.dta_re, &disc.dta_im, exps);
+    (w_re.unsqueeze_dim::<3>(2) * e_re - w_im.unsqueeze_dim::<3>(2) * e_im)
+        .sum_dim(1)
+        .reshape([h, l])
+        .mul_scalar(2.0)
+}
+
 impl<B: Backend> S4dLayer<B> {
     fn new(cfg: &S4dMemoryConfig, device: &B::Device) -> Self {
         let h = cfg.d_model;
@@ -219,38 +276,73 @@ impl<B: Backend> S4dLayer<B> {
         self.a_im.shape().dims::<2>()[1]
     }
 
-    /// ZOH discretisation from the current parameters.
-    fn discretize(&self) -> Discrete<B> {
-        let dt = self.log_dt.val().exp().unsqueeze_dim::<2>(1); // [H, 1]
-        let a_re = self.a_re_log.val().exp().neg();
-        let a_im = self.a_im.val();
-        let dta_re = a_re.clone() * dt.clone();
-        let dta_im = a_im.clone() * dt;
-        let mag = dta_re.clone().exp();
-        let abar_re = mag.clone() * dta_im.clone().cos();
-        let abar_im = mag * dta_im.clone().sin();
-        // (Ā − 1) / A = (Ā − 1)·conj(A) / |A|²   (A ≠ 0 because A_re < 0)
-        let num_re = abar_re.clone().sub_scalar(1.0);
-        let num_im = abar_im.clone();
-        let den = a_re.clone().square() + a_im.clone().square();
-        let q_re = (num_re.clone() * a_re.clone() + num_im.clone() * a_im.clone()) / den.clone();
-        let q_im = (num_im * a_re - num_re * a_im) / den;
-        let (bbar_re, bbar_im) = cmul((self.b_re.val(), self.b_im.val()), (q_re, q_im));
-        Discrete {
-            dta_re,
-            dta_im,
-            abar_re,
-            abar_im,
-            bbar_re,
-            bbar_im,
+    /// The parameters' current values.
+    fn params(&self) -> Params<B> {
+        Params {
+            log_dt: self.log_dt.val(),
+            a_re_log: self.a_re_log.val(),
+            a_im: self.a_im.val(),
+            b_re: self.b_re.val(),
+            b_im: self.b_im.val(),
             c_re: self.c_re.val(),
             c_im: self.c_im.val(),
         }
     }
 
-    /// GELU → Linear(H, 2H) → GLU on the last dimension.
+    /// ZOH discretisation from the current parameters.
+    fn discretize(&self) -> Discrete<B> {
+        discretize(&self.params())
+    }
+
+    /// The convolution kernel `K[h, l] = 2·Re(Σ_p C·B̄·Ā^l)`, `[H, L]` for `l = 0..L−1`, or
+    /// reversed (`K[h, L − 1 − l]` at `l`): one fused operation where the backend has it
+    /// ([`super::s4d_fused`]), else [`kernel_generic`].
+    fn conv_kernel(&self, l: usize, reverse: bool) -> Tensor<B, 2> {
+        match super::s4d_fused::kernel(self.params(), l, reverse) {
+            Ok(k) => k,
+            Err(params) => kernel_generic(&params, l, reverse),
+        }
+    }
+
+    /// GELU → Linear(H, 2H) → GLU on the last dimension. The `Linear` goes through
+    /// [`crate::rows::linear`]: one `[R, H] × [H, 2H]` product over the flattened rows. Burn's
+    /// `Linear::forward` on `[N, L, H]` broadcasts the weight over `N` and differentiates it as
+    /// `N` products `[H, L] × [L, 2H]` summed afterwards: at the paper's shapes a
+    /// `[512, 512, 1024]` (1 GiB) intermediate per backward pass.
     fn mix<const D: usize>(&self, y: Tensor<B, D>) -> Tensor<B, D> {
-        glu(self.out.forward(gelu(y)), D - 1)
+        glu(crate::rows::linear(&self.out, gelu(y)), D - 1)
+    }
+
+    /// The SSM part's last output only, `y_{L−1}: [N, H]` for `u: [N, L, H]` from state `x0`
+    /// (`None` = zero state): `Σ_s K_{L−1−s} ⊙ u_s + D ⊙ u_{L−1} + 2·Re(Σ_p C·Ā^L·x_{−1})`, the
+    /// kernel reversed and one weighted sum over the window (`O(L·H)` per row, no Toeplitz
+    /// product). Same function as the last row of [`ssm_sequence`](Self::ssm_sequence).
+    fn ssm_last(&self, u: Tensor<B, 3>, x0: Option<(Tensor<B, 3>, Tensor<B, 3>)>) -> Tensor<B, 2> {
+        let [n, l, h] = u.dims();
+        let device = u.device();
+        // K_rev[h, s] = K[h, L − 1 − s] = 2·Re(Σ_p C·B̄·Ā^{L−1−s}).
+        let k_rev = self.conv_kernel(l, true);
+        let u_last = u.clone().narrow(1, l - 1, 1).reshape([n, h]);
+        let mut y = (u * k_rev.transpose().reshape([1, l, h]))
+            .sum_dim(1)
+            .reshape([n, h])
+            + u_last * self.d.val().unsqueeze_dim(0);
+        if let Some((x_re, x_im)) = x0 {
+            let disc = self.discretize();
+            let ll = ramp::<B>(l, l + 1, &device);
+            let (a_re, a_im) = powers(&disc.dta_re, &disc.dta_im, ll);
+            let p = self.n_modes();
+            let (g_re, g_im) = cmul(
+                (disc.c_re, disc.c_im),
+                (a_re.reshape([h, p]), a_im.reshape([h, p])),
+            ); // C·Ā^L, [H, P]
+            let carried = (x_re * g_re.unsqueeze_dim(0) - x_im * g_im.unsqueeze_dim(0))
+                .sum_dim(2)
+                .reshape([n, h])
+                .mul_scalar(2.0);
+            y = y + carried;
+        }
+        y
     }
 
     /// The SSM part over a sequence, `u: [N, L, H]`, from state `x0` (`None` = zero state).
@@ -263,22 +355,13 @@ impl<B: Backend> S4dLayer<B> {
         x0: Option<(Tensor<B, 3>, Tensor<B, 3>)>,
         want_state: bool,
     ) -> (Tensor<B, 3>, Option<(Tensor<B, 3>, Tensor<B, 3>)>) {
-        let [n, l, h] = u.dims();
-        let p = self.n_modes();
+        let [_, l, h] = u.dims();
         let device = u.device();
-        let disc = self.discretize();
+        // The discretisation only where the carried state or the final state needs it.
+        let disc = (x0.is_some() || want_state).then(|| self.discretize());
 
         // Kernel K[h, l] = 2·Re(Σ_p C·B̄·Ā^l), l = 0..L−1.
-        let (w_re, w_im) = cmul(
-            (disc.c_re.clone(), disc.c_im.clone()),
-            (disc.bbar_re.clone(), disc.bbar_im.clone()),
-        );
-        let ls = ramp::<B>(0, l, &device);
-        let (e_re, e_im) = powers(&disc.dta_re, &disc.dta_im, ls);
-        let kernel = (w_re.unsqueeze_dim::<3>(2) * e_re - w_im.unsqueeze_dim::<3>(2) * e_im)
-            .sum_dim(1)
-            .reshape([h, l])
-            .mul_scalar(2.0);
+        let kernel = self.conv_kernel(l, false);
 
         // Toeplitz T[h, t, s] = K[h, t − s] for t ≥ s, else 0.
         let steps = Tensor::<B, 1, Int>::arange(0..l as i64, &device);
@@ -291,7 +374,7 @@ impl<B: Backend> S4dLayer<B> {
         let u_h = u.clone().permute([2, 0, 1]); // [H, N, L]
         let mut y_h = matmul(u_h.clone(), toeplitz.swap_dims(1, 2)); // [H, N, L]
 
-        if let Some((x_re, x_im)) = &x0 {
+        if let (Some((x_re, x_im)), Some(disc)) = (&x0, &disc) {
             // + 2·Re(Σ_p C·Ā^{t+1}·x_{−1}), t = 0..L−1
             let ls1 = ramp::<B>(1, l + 1, &device);
             let (p_re, p_im) = powers(&disc.dta_re, &disc.dta_im, ls1);
@@ -315,34 +398,59 @@ impl<B: Backend> S4dLayer<B> {
 
         let y = y_h.permute([1, 2, 0]) + u.clone() * self.d.val().reshape([1, 1, h]);
 
-        let state = want_state.then(|| {
-            // x_{L−1} = Ā^L x_{−1} + Σ_s Ā^{L−1−s} B̄ u_s
-            let rev = ramp::<B>(0, l, &device).neg().add_scalar((l - 1) as f64); // L−1−s
-            let (v_re, v_im) = powers(&disc.dta_re, &disc.dta_im, rev);
-            let (v_re, v_im) = cmul(
-                (v_re, v_im),
-                (
-                    disc.bbar_re.clone().unsqueeze_dim(2),
-                    disc.bbar_im.clone().unsqueeze_dim(2),
-                ),
-            ); // [H, P, L]
-            let v = Tensor::cat(vec![v_re, v_im], 1).swap_dims(1, 2); // [H, L, 2P]
-            let xs = matmul(u_h, v).swap_dims(0, 1); // [N, H, 2P]
-            let mut new_re = xs.clone().narrow(2, 0, p);
-            let mut new_im = xs.narrow(2, p, p);
-            if let Some((x_re, x_im)) = x0 {
-                let ll = ramp::<B>(l, l + 1, &device);
-                let (a_re, a_im) = powers(&disc.dta_re, &disc.dta_im, ll);
-                let a_re = a_re.reshape([1, h, p]);
-                let a_im = a_im.reshape([1, h, p]);
-                let (c_re, c_im) = cmul((a_re, a_im), (x_re, x_im));
-                new_re = new_re + c_re;
-                new_im = new_im + c_im;
-            }
-            debug_assert_eq!(new_re.dims(), [n, h, p]);
-            (new_re, new_im)
-        });
+        let state = disc
+            .filter(|_| want_state)
+            .map(|disc| self.final_state(&disc, u_h, x0));
         (y, state)
+    }
+
+    /// The state after the window only, `(re, im)` `[N, H, P]`, for `u: [N, L, H]` from `x0`
+    /// (`None` = zero state): [`ssm_sequence`](Self::ssm_sequence)'s state without its outputs.
+    #[allow(clippy::type_complexity)]
+    fn ssm_state(
+        &self,
+        u: Tensor<B, 3>,
+        x0: Option<(Tensor<B, 3>, Tensor<B, 3>)>,
+    ) -> (Tensor<B, 3>, Tensor<B, 3>) {
+        self.final_state(&self.discretize(), u.permute([2, 0, 1]), x0)
+    }
+
+    /// `x_{L−1} = Ā^L x_{−1} + Σ_s Ā^{L−1−s} B̄ u_s` as `(re, im)` `[N, H, P]`, from
+    /// `u_h: [H, N, L]` (the input with channels first).
+    #[allow(clippy::type_complexity)]
+    fn final_state(
+        &self,
+        disc: &Discrete<B>,
+        u_h: Tensor<B, 3>,
+        x0: Option<(Tensor<B, 3>, Tensor<B, 3>)>,
+    ) -> (Tensor<B, 3>, Tensor<B, 3>) {
+        let [h, n, l] = u_h.dims();
+        let p = self.n_modes();
+        let device = u_h.device();
+        let rev = ramp::<B>(0, l, &device).neg().add_scalar((l - 1) as f64); // L−1−s
+        let (v_re, v_im) = powers(&disc.dta_re, &disc.dta_im, rev);
+        let (v_re, v_im) = cmul(
+            (v_re, v_im),
+            (
+                disc.bbar_re.clone().unsqueeze_dim(2),
+                disc.bbar_im.clone().unsqueeze_dim(2),
+            ),
+        ); // [H, P, L]
+        let v = Tensor::cat(vec![v_re, v_im], 1).swap_dims(1, 2); // [H, L, 2P]
+        let xs = matmul(u_h, v).swap_dims(0, 1); // [N, H, 2P]
+        let mut new_re = xs.clone().narrow(2, 0, p);
+        let mut new_im = xs.narrow(2, p, p);
+        if let Some((x_re, x_im)) = x0 {
+            let ll = ramp::<B>(l, l + 1, &device);
+            let (a_re, a_im) = powers(&disc.dta_re, &disc.dta_im, ll);
+            let a_re = a_re.reshape([1, h, p]);
+            let a_im = a_im.reshape([1, h, p]);
+            let (c_re, c_im) = cmul((a_re, a_im), (x_re, x_im));
+            new_re = new_re + c_re;
+            new_im = new_im + c_im;
+        }
+        debug_assert_eq!(new_re.dims(), [n, h, p]);
+        (new_re, new_im)
     }
 
     /// One recurrence step, `u: [N, H]`, state `(re, im)` `[N, H, P]` (`None` = zeros).
@@ -555,6 +663,48 @@ impl<B: Backend> MemoryModel<B> for S4dMemory<B> {
         state: S4dState<B>,
     ) -> Result<Tensor<B, 3>> {
         Ok(self.run_sequence(x, state, false)?.0)
+    }
+
+    /// `y[:, L − 1]: [N, H]`: the layers below the top one over the whole window, the top
+    /// one for its last token only (its weighted sum over the window, then GELU/GLU on
+    /// `[N, H]` instead of `[N, L, H]`).
+    fn forward_sequence_last(&self, x: Tensor<B, 3>, state: S4dState<B>) -> Result<Tensor<B, 2>> {
+        self.check_state(&state)?;
+        check_sequence(MemoryKind::S4d, x.dims(), self.d_model, state.batch_size())?;
+        let Some(top) = self.layers.len().checked_sub(1) else {
+            let [n, l, h] = x.dims();
+            return Ok(x.narrow(1, l - 1, 1).reshape([n, h]));
+        };
+        let mut seq = x;
+        for (k, layer) in self.layers.iter().enumerate().take(top) {
+            let (y, _) = layer.ssm_sequence(seq, state.layer(k), false);
+            seq = layer.mix(y);
+        }
+        let layer = &self.layers[top];
+        Ok(layer.mix(layer.ssm_last(seq, state.layer(top))))
+    }
+
+    /// The state after the window: the layers below the top one over the whole window, the
+    /// top one's state only (no Toeplitz product, no GELU/GLU on its outputs).
+    fn forward_sequence_state(&self, x: Tensor<B, 3>, state: S4dState<B>) -> Result<S4dState<B>> {
+        self.check_state(&state)?;
+        check_sequence(MemoryKind::S4d, x.dims(), self.d_model, state.batch_size())?;
+        let mut seq = x;
+        let mut re = Vec::with_capacity(self.layers.len());
+        let mut im = Vec::with_capacity(self.layers.len());
+        let top = self.layers.len().saturating_sub(1);
+        for (k, layer) in self.layers.iter().enumerate() {
+            let (r, i) = if k == top {
+                layer.ssm_state(seq.clone(), state.layer(k))
+            } else {
+                let (y, s) = layer.ssm_sequence(seq.clone(), state.layer(k), true);
+                seq = layer.mix(y);
+                s.expect("state requested")
+            };
+            re.push(r);
+            im.push(i);
+        }
+        Ok(S4dState::from_parts(re, im))
     }
 
     /// `x: [N, H] → y: [N, H]`, by the recurrence.

@@ -22,6 +22,9 @@
 //! from AMAGO, all without effect on the function class: `W_qkv`'s output columns are laid out
 //! `(q|k|v, head, dim)` (AMAGO: `(q|k|v, dim, head)`), and the power-iteration estimates are
 //! refreshed by [`MemoryModel::update_buffers`] instead of inside every training forward.
+//! Every linear layer runs through [`crate::rows::linear`] (one product over the flattened
+//! `N·L` rows; Burn's `Linear::forward` on `[N, L, ·]` differentiates its weight as `N`
+//! products summed afterwards).
 
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_step, ensure, flatten,
@@ -33,7 +36,6 @@ use burn::module::{Module, Param, ParamId};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{leaky_relu, softmax};
 use burn::tensor::backend::Backend;
-use burn::tensor::module::linear;
 use burn::tensor::{Distribution, Int, Tensor};
 
 /// Power-iteration steps used to initialise the σ estimate of a [`SigmaLinear`].
@@ -222,7 +224,7 @@ impl<B: Backend> SigmaLinear<B> {
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
         let scale = (self.gamma.val() / self.sigma()).reshape([1, 1]);
         let w_hat = self.weight.val() * scale;
-        linear(x, w_hat, self.bias.as_ref().map(|b| b.val()))
+        crate::rows::linear_with(x, w_hat, self.bias.as_ref().map(|b| b.val()))
     }
 
     /// The same layer with `u, v` advanced by one power-iteration step on the current `W`.
@@ -258,7 +260,7 @@ impl<B: Backend> Projection<B> {
     /// `x: [..., d_in] → [..., d_out]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
         match self {
-            Projection::Plain(l) => l.forward(x),
+            Projection::Plain(l) => crate::rows::linear(l, x),
             Projection::Sigma(l) => l.forward(x),
         }
     }
@@ -535,7 +537,7 @@ impl<B: Backend> TransformerMemory<B> {
             .float();
         let mut h = self
             .dropout_emb
-            .forward(self.inp.forward(x) + self.positional_encoding(pos));
+            .forward(crate::rows::linear(&self.inp, x) + self.positional_encoding(pos));
         let mut caches = Vec::with_capacity(self.blocks.len());
         let mut old = state.cache.map(|c| c.into_iter());
         for block in &self.blocks {

@@ -1,0 +1,386 @@
+//! The S4D convolution kernel `K: [H, L]` from a layer's parameters as one launch forward and
+//! two backward (the parameters' gradients, then the sum over the modes for `log Δ`) on the
+//! raw CubeCL backends (`src/cube.rs`), where the tensor-op form
+//! (`S4dLayer::discretize`, `powers`, the complex products and the sum over modes) runs about
+//! 25 element-wise launches forward and twice as many backward, every pass (the parameters
+//! change every update). Elsewhere — ndarray, the fusion backends — it is that tensor-op form,
+//! the reference the kernel is compared against ([`check_fused`]: `tests/memory.rs` on WGPU,
+//! `fpmem selftest --only fused-s4d` on CUDA). On by default; `FPMEM_FUSED_S4D=generic`
+//! switches it off. The arithmetic is in `s4d_kernel.rs`.
+
+use burn::tensor::Tensor;
+use burn::tensor::backend::Backend;
+
+use crate::cube::Switch;
+
+static SWITCH: Switch = Switch::new("FPMEM_FUSED_S4D");
+
+/// Turns the fused S4D kernel on or off for the whole process (default on, unless the
+/// environment has `FPMEM_FUSED_S4D=generic` or `off`).
+pub fn set_enabled(enabled: bool) {
+    SWITCH.set(enabled);
+}
+
+/// Whether the fused S4D kernel is used on the backends that have it.
+pub fn enabled() -> bool {
+    SWITCH.get()
+}
+
+/// One layer's parameters, as `S4dLayer` holds them: `log_dt: [H]`, the rest `[H, P]`.
+#[derive(Debug, Clone)]
+pub(crate) struct Params<B: Backend> {
+    pub log_dt: Tensor<B, 1>,
+    pub a_re_log: Tensor<B, 2>,
+    pub a_im: Tensor<B, 2>,
+    pub b_re: Tensor<B, 2>,
+    pub b_im: Tensor<B, 2>,
+    pub c_re: Tensor<B, 2>,
+    pub c_im: Tensor<B, 2>,
+}
+
+/// `K[h, l] = 2·Re Σ_p C·B̄·Ā^{e(l)}` (`e(l) = l`, or `L − 1 − l` when `reverse`) as one
+/// fused operation, when `B` has the kernels and they are on; else the parameters back.
+pub(crate) fn kernel<B: Backend>(
+    params: Params<B>,
+    len: usize,
+    reverse: bool,
+) -> Result<Tensor<B, 2>, Params<B>> {
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    if enabled() && crate::cube::is_raw_cube::<B>() {
+        return imp::dispatch(params, len, reverse);
+    }
+    let _ = (len, reverse);
+    Err(params)
+}
+
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod imp {
+    use super::super::s4d_kernel::{s4d_kernel_backward, s4d_kernel_forward};
+    use super::Params;
+    #[cfg(feature = "cuda")]
+    use crate::cube::CudaRaw;
+    #[cfg(feature = "wgpu")]
+    use crate::cube::WgpuRaw;
+    use crate::cube::{elementwise_dims, prim, run_as, wrap};
+    use burn::backend::Autodiff;
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::tensor::Tensor;
+    use burn::tensor::backend::Backend;
+    use burn::tensor::ops::FloatTensor;
+    use burn_cubecl::tensor::CubeTensor;
+    use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
+
+    pub(super) fn dispatch<B: Backend>(
+        params: Params<B>,
+        len: usize,
+        reverse: bool,
+    ) -> Result<Tensor<B, 2>, Params<B>> {
+        #[cfg(feature = "cuda")]
+        let params = match try_on::<B, CudaRaw>(params, len, reverse) {
+            Ok(k) => return Ok(k),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let params = match try_on::<B, WgpuRaw>(params, len, reverse) {
+            Ok(k) => return Ok(k),
+            Err(back) => back,
+        };
+        Err(params)
+    }
+
+    /// The seven primitives in `Params` order.
+    fn prims<B: Backend>(p: Params<B>) -> [FloatTensor<B>; 7] {
+        [
+            prim(p.log_dt),
+            prim(p.a_re_log),
+            prim(p.a_im),
+            prim(p.b_re),
+            prim(p.b_im),
+            prim(p.c_re),
+            prim(p.c_im),
+        ]
+    }
+
+    /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
+    fn try_on<B: Backend, Raw: Fused>(
+        params: Params<B>,
+        len: usize,
+        reverse: bool,
+    ) -> Result<Tensor<B, 2>, Params<B>> {
+        let params = match run_as::<_, Params<Raw>, _, Tensor<Raw, 2>>(params, |p| {
+            wrap(Raw::forward(&prims(p), len, reverse))
+        }) {
+            Ok(k) => return Ok(k),
+            Err(back) => back,
+        };
+        run_as::<_, Params<Autodiff<Raw>>, _, Tensor<Autodiff<Raw>, 2>>(params, |p| {
+            let tensors = prims(p);
+            let nodes = tensors.clone().map(|t| t.node.clone());
+            let inner = tensors.map(|t| t.primitive);
+            let k = Raw::forward(&inner, len, reverse);
+            wrap(
+                match KernelBackward
+                    .prepare::<NoCheckpointing>(nodes)
+                    .compute_bound()
+                    .stateful()
+                {
+                    OpsKind::Tracked(prep) => prep.finish(
+                        State {
+                            params: inner,
+                            len,
+                            reverse,
+                        },
+                        k,
+                    ),
+                    OpsKind::UnTracked(prep) => prep.finish(k),
+                },
+            )
+        })
+    }
+
+    trait Fused: Backend {
+        /// `K: [H, L]` from the seven parameters.
+        fn forward(params: &[FloatTensor<Self>; 7], len: usize, reverse: bool)
+        -> FloatTensor<Self>;
+        /// The seven gradients from `dk: [H, L]`.
+        fn backward(
+            params: &[FloatTensor<Self>; 7],
+            dk: FloatTensor<Self>,
+            len: usize,
+            reverse: bool,
+        ) -> [FloatTensor<Self>; 7];
+    }
+
+    impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
+        for CubeBackend<R, F, I, BT>
+    {
+        fn forward(params: &[CubeTensor<R>; 7], len: usize, reverse: bool) -> CubeTensor<R> {
+            let [h, p] = params[1].meta.shape().dims::<2>();
+            let device = params[0].device.clone();
+            let k: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([h, len], &device));
+            let client = k.client.clone();
+            let (count, dim) = elementwise_dims(&client, h * len);
+            let [t0, t1, t2, t3, t4, t5, t6] = params.clone();
+            s4d_kernel_forward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                t0.into_tensor_arg(),
+                t1.into_tensor_arg(),
+                t2.into_tensor_arg(),
+                t3.into_tensor_arg(),
+                t4.into_tensor_arg(),
+                t5.into_tensor_arg(),
+                t6.into_tensor_arg(),
+                k.clone().into_tensor_arg(),
+                h,
+                p,
+                len,
+                u32::from(reverse),
+            );
+            k
+        }
+
+        fn backward(
+            params: &[CubeTensor<R>; 7],
+            dk: CubeTensor<R>,
+            len: usize,
+            reverse: bool,
+        ) -> [CubeTensor<R>; 7] {
+            let [h, p] = params[1].meta.shape().dims::<2>();
+            let device = params[0].device.clone();
+            let out = || -> CubeTensor<R> { prim(Tensor::<Self, 2>::empty([h, p], &device)) };
+            let grads = [out(), out(), out(), out(), out(), out(), out()];
+            let client = dk.client.clone();
+            let (count, dim) = elementwise_dims(&client, h * p);
+            let [t0, t1, t2, t3, t4, t5, t6] = params.clone();
+            let [g0, g1, g2, g3, g4, g5, g6] = grads.clone();
+            s4d_kernel_backward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                t0.into_tensor_arg(),
+                t1.into_tensor_arg(),
+                t2.into_tensor_arg(),
+                t3.into_tensor_arg(),
+                t4.into_tensor_arg(),
+                t5.into_tensor_arg(),
+                t6.into_tensor_arg(),
+                dk.into_tensor_arg(),
+                g1.into_tensor_arg(),
+                g2.into_tensor_arg(),
+                g3.into_tensor_arg(),
+                g4.into_tensor_arg(),
+                g5.into_tensor_arg(),
+                g6.into_tensor_arg(),
+                g0.into_tensor_arg(),
+                h,
+                p,
+                len,
+                u32::from(reverse),
+            );
+            let [dt_part, d1, d2, d3, d4, d5, d6] = grads;
+            let d_log_dt = prim(wrap::<Self, 2>(dt_part).sum_dim(1).reshape([h]));
+            [d_log_dt, d1, d2, d3, d4, d5, d6]
+        }
+    }
+
+    /// What the backward step keeps: the parameters (inner primitives) and the kernel's layout.
+    #[derive(Debug, Clone)]
+    struct State<B: Backend> {
+        params: [FloatTensor<B>; 7],
+        len: usize,
+        reverse: bool,
+    }
+
+    /// The backward step; parents the seven parameters in `Params` order.
+    #[derive(Debug)]
+    struct KernelBackward;
+
+    impl<B: Fused> Backward<B, 7> for KernelBackward {
+        type State = State<B>;
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 7>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let dk = grads.consume::<B>(&ops.node);
+            let s = ops.state;
+            let gradients = B::backward(&s.params, dk, s.len, s.reverse);
+            for (parent, grad) in ops.parents.into_iter().zip(gradients) {
+                if let Some(node) = parent {
+                    grads.register::<B>(node.id, grad);
+                }
+            }
+        }
+    }
+}
+
+/// The fused kernel against [`super::s4d::kernel_generic`] on backend `B` (part of
+/// `fpmem selftest`, name `fused-s4d`): `K` and the gradients of all seven parameters of
+/// `Σ K ⊙ G` (`G` random), relative to their size (`max |Δ| / max(1, max |ref|)`), for a small
+/// and a paper-like window, forward and reversed. The parameters are drawn around the S4D-Lin
+/// initialisation (`Δ ∈ [1e-3, 1e-1]`, `A_im ≈ π·p`), so the phases `l·Δ·A_im` reach tens of
+/// radians. Empty when `B` has no fused kernels.
+///
+/// # Errors
+/// None of its own (kept `Result` like the other checks).
+pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
+    device: &B::Device,
+    tol: f32,
+) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
+    use crate::memory::conformance::{CheckReport, max_rel_diff};
+    use burn::tensor::{Distribution, TensorData};
+    if !crate::cube::is_raw_cube::<B>() {
+        return Ok(Vec::new());
+    }
+    let was = enabled();
+    let mut out = Vec::new();
+    for (h, p, l) in [(6usize, 4usize, 9usize), (5, 16, 64)] {
+        let normal = |dims: [usize; 2], std: f64| {
+            Tensor::<B, 2>::random(dims, Distribution::Normal(0.0, std), device).inner()
+        };
+        let log_dt = Tensor::<B, 1>::random(
+            [h],
+            Distribution::Uniform(1e-3f64.ln(), 1e-1f64.ln()),
+            device,
+        )
+        .inner();
+        let a_re_log = normal([h, p], 0.3).add_scalar(0.5f64.ln());
+        let steps: Vec<f32> = (0..h)
+            .flat_map(|_| (0..p).map(|i| std::f32::consts::PI * i as f32))
+            .collect();
+        let a_im = Tensor::<B::InnerBackend, 2>::from_data(TensorData::new(steps, [h, p]), device)
+            + normal([h, p], 0.1);
+        let inner = Params {
+            log_dt,
+            a_re_log,
+            a_im,
+            b_re: normal([h, p], 1.0).add_scalar(1.0),
+            b_im: normal([h, p], 0.3),
+            c_re: normal([h, p], 0.7),
+            c_im: normal([h, p], 0.7),
+        };
+        let g = normal([h, l], 1.0);
+        for reverse in [false, true] {
+            let run = |fused: bool| {
+                set_enabled(fused);
+                let i = inner.clone();
+                let params = Params {
+                    log_dt: Tensor::<B, 1>::from_inner(i.log_dt).require_grad(),
+                    a_re_log: Tensor::<B, 2>::from_inner(i.a_re_log).require_grad(),
+                    a_im: Tensor::<B, 2>::from_inner(i.a_im).require_grad(),
+                    b_re: Tensor::<B, 2>::from_inner(i.b_re).require_grad(),
+                    b_im: Tensor::<B, 2>::from_inner(i.b_im).require_grad(),
+                    c_re: Tensor::<B, 2>::from_inner(i.c_re).require_grad(),
+                    c_im: Tensor::<B, 2>::from_inner(i.c_im).require_grad(),
+                };
+                let k = match kernel(params.clone(), l, reverse) {
+                    Ok(k) => k,
+                    Err(p) => super::s4d::kernel_generic(&p, l, reverse),
+                };
+                let grads = (k.clone() * Tensor::<B, 2>::from_inner(g.clone()))
+                    .sum()
+                    .backward();
+                let flat = |t: Option<Tensor<B::InnerBackend, 2>>| {
+                    t.map(|t| {
+                        let n = t.dims().iter().product::<usize>();
+                        t.reshape([n])
+                    })
+                };
+                let gs = [
+                    params.log_dt.grad(&grads),
+                    flat(params.a_re_log.grad(&grads)),
+                    flat(params.a_im.grad(&grads)),
+                    flat(params.b_re.grad(&grads)),
+                    flat(params.b_im.grad(&grads)),
+                    flat(params.c_re.grad(&grads)),
+                    flat(params.c_im.grad(&grads)),
+                ];
+                (k.inner(), gs)
+            };
+            let (k_f, g_f) = run(true);
+            let (k_g, g_g) = run(false);
+            let name = format!(
+                "s4d-kernel/H{h}-P{p}-L{l}{}",
+                if reverse { "-rev" } else { "" }
+            );
+            out.push(CheckReport::diff(
+                "fused_vs_generic/outputs",
+                &name,
+                max_rel_diff(k_f, k_g),
+                tol,
+                "K, ÷ max(1, max |K|)".into(),
+            ));
+            let names = ["log_dt", "a_re_log", "a_im", "b_re", "b_im", "c_re", "c_im"];
+            let mut worst = 0.0f32;
+            let mut detail = Vec::new();
+            for ((a, b), n) in g_f.into_iter().zip(g_g).zip(names) {
+                let d = match (a, b) {
+                    (Some(a), Some(b)) => max_rel_diff(a, b),
+                    _ => f32::INFINITY,
+                };
+                worst = if d.is_nan() || worst.is_nan() {
+                    f32::NAN
+                } else {
+                    worst.max(d)
+                };
+                detail.push(format!("{n} {d:.1e}"));
+            }
+            out.push(CheckReport::diff(
+                "fused_vs_generic/gradients",
+                &name,
+                worst,
+                tol,
+                format!("÷ max(1, max |grad|): {}", detail.join(", ")),
+            ));
+        }
+    }
+    set_enabled(was);
+    Ok(out)
+}
