@@ -7,7 +7,9 @@
 # if `memory-bench` is in $BIN, the criterion GRU at [512, L, 512] both ways and cuDNN's GRU at
 # the same shapes (`benches/torch_reference/memory.py`), then each of $CASES (default: every
 # other method) without and with cuBLAS. Steps start only while the call has time
-# left ($BUDGET seconds from the script's start, default 420). Results in $OUT/cublas.tgz.
+# left ($BUDGET seconds from the script's start, default 420); each learning-step run is killed
+# after $ROUND_SECS seconds (default 45; the multi-tensor variant's first update compiles for
+# ≈ 40 s, so give it 90). Results in $OUT/cublas.tgz.
 source "$(dirname "$0")/setup.sh"
 left() { [ "$SECONDS" -lt "${BUDGET:-420}" ]; }
 # `settings V`: the environment assignments a variant names (`default`: none; commas join several).
@@ -32,7 +34,7 @@ for round in $(seq "${ROUNDS:-2}"); do
     f=$BIN/fpmem
     case $v in bin=*:*) f=${v%%:*}; f=${f#bin=}/fpmem; v=${v#*:} ;; esac
     mark "round $round $v ($f)"
-    F=$f BENV=$(settings "$v") bench_update 45 --agent fb-gru --window 32 ${PHASES:+--phases}
+    F=$f BENV=$(settings "$v") bench_update "${ROUND_SECS:-45}" --agent fb-gru --window 32 ${PHASES:+--phases}
   done
 done
 if [ -x "$BIN/memory-bench" ]; then
@@ -54,7 +56,7 @@ for spec in ${CASES:-fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 hilp-stack
   for v in ${CASE_VARIANTS:-default FPMEM_MATMUL=cublas}; do
     left || break
     mark "${spec} $v"
-    BENV=$(settings "$v") bench_update 45 --agent "${spec%%:*}" --window "${spec##*:}"
+    BENV=$(settings "$v") bench_update "${ROUND_SECS:-45}" --agent "${spec%%:*}" --window "${spec##*:}"
   done
 done
 log done

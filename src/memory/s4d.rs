@@ -17,9 +17,9 @@
 //! out = GLU(Linear(H, 2H)(GELU(y)))   (exact erf GELU; GLU(a, b) = a ⊙ σ(b))
 //! ```
 //!
-//! The kernel `K` comes from the parameters in one fused launch (and one backward) on the raw
+//! The kernel `K` comes from the parameters in one fused launch (two backward) on the raw
 //! CubeCL backends ([`super::s4d_fused`], `FPMEM_FUSED_S4D`), else in tensor ops
-//! ([`kernel_generic`], the reference).
+//! (`kernel_generic`, the reference).
 //!
 //! [`forward_sequence`](MemoryModel::forward_sequence) uses the convolution form (a Toeplitz
 //! matmul, `O(L²·H)` per row, fine for L ≤ a few hundred; Burn 0.21 has no differentiable FFT);

@@ -261,7 +261,7 @@ mod imp {
     }
 }
 
-/// The fused kernel against [`super::s4d::kernel_generic`] on backend `B` (part of
+/// The fused kernel against its tensor-op form (`s4d::kernel_generic`) on backend `B` (part of
 /// `fpmem selftest`, name `fused-s4d`): `K` and the gradients of all seven parameters of
 /// `Σ K ⊙ G` (`G` random), relative to their size (`max |Δ| / max(1, max |ref|)`), for a small
 /// and a paper-like window, forward and reversed. The parameters are drawn around the S4D-Lin
