@@ -91,11 +91,7 @@ pub fn linear<B: Backend, const D: usize>(
     layer: &burn::nn::Linear<B>,
     x: Tensor<B, D>,
 ) -> Tensor<B, D> {
-    let y = linear_product(layer, x);
-    match &layer.bias {
-        Some(b) => add_bias(y, b.val()),
-        None => y,
-    }
+    linear_with(x, layer.weight.val(), layer.bias.as_ref().map(|b| b.val()))
 }
 
 /// The product of [`linear`] without the bias: `x W` for `x: [..., in]` → `[..., out]` (the

@@ -217,10 +217,17 @@ fn discretize<B: Backend>(p: &Params<B>) -> Discrete<B> {
 /// The convolution kernel of a layer's parameters in tensor ops: `[H, L]`, `K[h, e(l)]` with
 /// `e(l) = l`, or `L − 1 − l` when `reverse` (the reference of [`super::s4d_fused`]).
 pub(crate) fn kernel_generic<B: Backend>(p: &Params<B>, l: usize, reverse: bool) -> Tensor<B, 2> {
-    let disc = discretize(p);
+    kernel_of(&discretize(p), l, reverse)
+}
+
+/// [`kernel_generic`] from a discretisation already made.
+fn kernel_of<B: Backend>(disc: &Discrete<B>, l: usize, reverse: bool) -> Tensor<B, 2> {
     let [h, _] = disc.c_re.dims();
     let device = disc.c_re.device();
-    let (w_re, w_im) = cmul((disc.c_re, disc.c_im), (disc.bbar_re, disc.bbar_im));
+    let (w_re, w_im) = cmul(
+        (disc.c_re.clone(), disc.c_im.clone()),
+        (disc.bbar_re.clone(), disc.bbar_im.clone()),
+    );
     let exps = ramp::<B>(0, l, &device);
     let exps = if reverse {
         exps.neg().add_scalar((l - 1) as f64)
@@ -296,11 +303,15 @@ impl<B: Backend> S4dLayer<B> {
 
     /// The convolution kernel `K[h, l] = 2·Re(Σ_p C·B̄·Ā^l)`, `[H, L]` for `l = 0..L−1`, or
     /// reversed (`K[h, L − 1 − l]` at `l`): one fused operation where the backend has it
-    /// ([`super::s4d_fused`]), else [`kernel_generic`].
-    fn conv_kernel(&self, l: usize, reverse: bool) -> Tensor<B, 2> {
+    /// ([`super::s4d_fused`]), else [`kernel_generic`] (from `disc` when the caller has
+    /// discretised already).
+    fn conv_kernel(&self, l: usize, reverse: bool, disc: Option<&Discrete<B>>) -> Tensor<B, 2> {
         match super::s4d_fused::kernel(self.params(), l, reverse) {
             Ok(k) => k,
-            Err(params) => kernel_generic(&params, l, reverse),
+            Err(params) => match disc {
+                Some(disc) => kernel_of(disc, l, reverse),
+                None => kernel_generic(&params, l, reverse),
+            },
         }
     }
 
@@ -320,15 +331,16 @@ impl<B: Backend> S4dLayer<B> {
     fn ssm_last(&self, u: Tensor<B, 3>, x0: Option<(Tensor<B, 3>, Tensor<B, 3>)>) -> Tensor<B, 2> {
         let [n, l, h] = u.dims();
         let device = u.device();
+        // The discretisation only where the carried state needs it.
+        let disc = x0.is_some().then(|| self.discretize());
         // K_rev[h, s] = K[h, L − 1 − s] = 2·Re(Σ_p C·B̄·Ā^{L−1−s}).
-        let k_rev = self.conv_kernel(l, true);
+        let k_rev = self.conv_kernel(l, true, disc.as_ref());
         let u_last = u.clone().narrow(1, l - 1, 1).reshape([n, h]);
         let mut y = (u * k_rev.transpose().reshape([1, l, h]))
             .sum_dim(1)
             .reshape([n, h])
             + u_last * self.d.val().unsqueeze_dim(0);
-        if let Some((x_re, x_im)) = x0 {
-            let disc = self.discretize();
+        if let (Some((x_re, x_im)), Some(disc)) = (x0, disc) {
             let ll = ramp::<B>(l, l + 1, &device);
             let (a_re, a_im) = powers(&disc.dta_re, &disc.dta_im, ll);
             let p = self.n_modes();
@@ -361,7 +373,7 @@ impl<B: Backend> S4dLayer<B> {
         let disc = (x0.is_some() || want_state).then(|| self.discretize());
 
         // Kernel K[h, l] = 2·Re(Σ_p C·B̄·Ā^l), l = 0..L−1.
-        let kernel = self.conv_kernel(l, false);
+        let kernel = self.conv_kernel(l, false, disc.as_ref());
 
         // Toeplitz T[h, t, s] = K[h, t − s] for t ≥ s, else 0.
         let steps = Tensor::<B, 1, Int>::arange(0..l as i64, &device);
