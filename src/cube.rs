@@ -180,6 +180,36 @@ pub(crate) fn elementwise_dims<R: burn_cubecl::CubeRuntime>(
     (cubecl::calculate_cube_count_elemwise(client, n, dim), dim)
 }
 
+static PITCHED: Switch = Switch::new_off("FPMEM_PITCHED_OUTPUTS");
+
+/// Pads the rows of the outputs that fpmem's S4D kernels allocate (test aid; off by default,
+/// `FPMEM_PITCHED_OUTPUTS=on` or this function turns it on for the whole process).
+///
+/// CUDA's runtime gives a fresh tensor a "pitched" layout: its last dimension padded to 16
+/// bytes, so `[6, 9]` f32 has strides `[12, 1]`. A kernel that writes its output at the linear
+/// position `h·L + l` instead of through the strides is then wrong on CUDA whenever a row is
+/// not a multiple of four floats, and right on WGPU and at the paper's shapes. With this on,
+/// those outputs come from [`empty`] as views of rows 64 elements wider on every backend, so
+/// the WGPU tests see the same hazard.
+pub fn set_pitched_outputs(on: bool) {
+    PITCHED.set(on);
+}
+
+/// An uninitialised `dims` tensor for a kernel to write, through its strides: `Tensor::empty`,
+/// or with [`set_pitched_outputs`] on a view of one with 64 more elements per row.
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+pub(crate) fn empty<B: Backend, const D: usize>(
+    dims: [usize; D],
+    device: &B::Device,
+) -> Tensor<B, D> {
+    if !PITCHED.get() || D == 0 {
+        return Tensor::empty(dims, device);
+    }
+    let mut wide = dims;
+    wide[D - 1] += 64;
+    Tensor::empty(wide, device).narrow(D - 1, 0, dims[D - 1])
+}
+
 /// A process-wide on/off switch of one fast path, read once from the environment variable
 /// `env` until [`Switch::set`] overrides it. A switch made with [`Switch::new`] is on unless
 /// `env` is `generic` or `off`; one made with [`Switch::new_off`] is off unless `env` is

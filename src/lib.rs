@@ -36,4 +36,5 @@ pub mod report;
 pub mod rows;
 pub mod train;
 
+pub use cube::set_pitched_outputs;
 pub use error::{Error, Result};

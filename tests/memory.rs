@@ -819,6 +819,9 @@ fn fused_s4d_kernel_equals_generic_on_wgpu() {
     type W = Autodiff<WgpuBackend>;
     let device = Default::default();
     W::seed(&device, 11);
+    // The kernels' outputs as views of wider rows, as CUDA's pitched allocations are: a kernel
+    // that wrote them at linear positions fails here (it did, on CUDA, before 2026-12-21).
+    fpmem::set_pitched_outputs(true);
     let reports = fpmem::memory::s4d_fused::check_fused::<W>(&device, 1e-5).unwrap();
     assert_eq!(
         reports.len(),
@@ -831,4 +834,25 @@ fn fused_s4d_kernel_equals_generic_on_wgpu() {
     let reports = conformance::run_all_with::<W>(&device, 1e-4, Some(&only), &mut |_| {}).unwrap();
     assert!(!reports.is_empty());
     assert_all_passed(&reports);
+}
+
+/// The fused exact GELU and GLU of the S4D layer (`fpmem::memory::s4d_act`) against their
+/// tensor-op forms on WGPU/llvmpipe, with the kernels' outputs pitched as CUDA's are: outputs
+/// and input gradients, a plain and a transposed input.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_gelu_glu_equal_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    W::seed(&device, 12);
+    fpmem::set_pitched_outputs(true);
+    let reports = fpmem::memory::s4d_act::check_fused::<W>(&device, 1e-5).unwrap();
+    assert_eq!(
+        reports.len(),
+        8,
+        "2 shapes × GELU, GLU × outputs, gradients"
+    );
+    assert_all_passed(&reports);
+    assert!(fpmem::memory::s4d_act::enabled());
 }

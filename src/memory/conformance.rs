@@ -875,7 +875,8 @@ type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
 /// `fused-relu` and `fused-loss` (the fused-kernel checks of the GRU, of [`crate::optim`], of
 /// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]),
 /// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]), `fused-s4d`
-/// (the S4D convolution kernel, [`crate::memory::s4d_fused`]),
+/// (the S4D convolution kernel, [`crate::memory::s4d_fused`]), `fused-gelu-glu` (the S4D
+/// layer's activations, [`crate::memory::s4d_act`]),
 /// `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
@@ -886,6 +887,7 @@ pub fn check_names() -> Vec<String> {
         "fused-loss",
         "fused-update",
         "fused-s4d",
+        "fused-gelu-glu",
         "precise-matmul",
     ]
     .into_iter()
@@ -929,7 +931,7 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    let checks: [NamedCheck<B::Device>; 8] = [
+    let checks: [NamedCheck<B::Device>; 9] = [
         ("fused-gru", check_fused_gru::<B>),
         ("fused-optim", crate::optim::check_fused::<B>),
         ("fused-relu", crate::fp::relu::check_fused::<B>),
@@ -940,6 +942,7 @@ pub fn run_all_with<B: AutodiffBackend>(
             crate::fp::fused_check::check_fused_update::<B>,
         ),
         ("fused-s4d", crate::memory::s4d_fused::check_fused::<B>),
+        ("fused-gelu-glu", crate::memory::s4d_act::check_fused::<B>),
         ("precise-matmul", crate::matmul::check_precise::<B>),
     ];
     for (name, check) in checks {

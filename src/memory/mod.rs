@@ -45,6 +45,9 @@ mod gru_tile_backward;
 mod gru_tile_kernel;
 pub mod identity;
 pub mod s4d;
+pub mod s4d_act;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod s4d_act_kernel;
 pub mod s4d_fused;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod s4d_kernel;

@@ -17,6 +17,9 @@
 //! out = GLU(Linear(H, 2H)(GELU(y)))   (exact erf GELU; GLU(a, b) = a ⊙ σ(b))
 //! ```
 //!
+//! GELU and GLU are [`super::s4d_act`]'s (one fused launch each way on the CubeCL backends; the
+//! GELU differentiated exactly everywhere, unlike Burn's `gelu`).
+//!
 //! The kernel `K` comes from the parameters in one fused launch (two backward) on the raw
 //! CubeCL backends ([`super::s4d_fused`], `FPMEM_FUSED_S4D`), else in tensor ops
 //! (`kernel_generic`, the reference).
@@ -31,6 +34,7 @@
 //! the CUDA conformance checks use). No residual or norm inside a layer; layers
 //! are stacked directly.
 
+use super::s4d_act::{gelu, glu};
 use super::s4d_fused::Params;
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_state_shape,
@@ -41,7 +45,6 @@ use crate::matmul::matmul;
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{gelu, glu};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Int, Tensor, TensorData};
 
@@ -321,7 +324,7 @@ impl<B: Backend> S4dLayer<B> {
     /// `N` products `[H, L] × [L, 2H]` summed afterwards: at the paper's shapes a
     /// `[512, 512, 1024]` (1 GiB) intermediate per backward pass.
     fn mix<const D: usize>(&self, y: Tensor<B, D>) -> Tensor<B, D> {
-        glu(crate::rows::linear(&self.out, gelu(y)), D - 1)
+        glu(crate::rows::linear(&self.out, gelu(y)))
     }
 
     /// The SSM part's last output only, `y_{L−1}: [N, H]` for `u: [N, L, H]` from state `x0`

@@ -160,7 +160,7 @@ mod imp {
         fn forward(params: &[CubeTensor<R>; 7], len: usize, reverse: bool) -> CubeTensor<R> {
             let [h, p] = params[1].meta.shape().dims::<2>();
             let device = params[0].device.clone();
-            let k: CubeTensor<R> = prim(Tensor::<Self, 2>::empty([h, len], &device));
+            let k: CubeTensor<R> = prim(crate::cube::empty::<Self, 2>([h, len], &device));
             let client = k.client.clone();
             let (count, dim) = elementwise_dims(&client, h * len);
             let [t0, t1, t2, t3, t4, t5, t6] = params.clone();
@@ -192,7 +192,7 @@ mod imp {
         ) -> [CubeTensor<R>; 7] {
             let [h, p] = params[1].meta.shape().dims::<2>();
             let device = params[0].device.clone();
-            let out = || -> CubeTensor<R> { prim(Tensor::<Self, 2>::empty([h, p], &device)) };
+            let out = || -> CubeTensor<R> { prim(crate::cube::empty::<Self, 2>([h, p], &device)) };
             let grads = [out(), out(), out(), out(), out(), out(), out()];
             let client = dk.client.clone();
             let (count, dim) = elementwise_dims(&client, h * p);
@@ -264,7 +264,9 @@ mod imp {
 /// The fused kernel against its tensor-op form (`s4d::kernel_generic`) on backend `B` (part of
 /// `fpmem selftest`, name `fused-s4d`): `K` and the gradients of all seven parameters of
 /// `Σ K ⊙ G` (`G` random), relative to their size (`max |Δ| / max(1, max |ref|)`), for a small
-/// and a paper-like window, forward and reversed. The parameters are drawn around the S4D-Lin
+/// and a paper-like window, forward and reversed. The small case's rows (`L = 9`, `P = 3`) are
+/// not multiples of four floats, so on CUDA both kernels' outputs are pitched
+/// ([`crate::set_pitched_outputs`] says why that matters). The parameters are drawn around the S4D-Lin
 /// initialisation (`Δ ∈ [1e-3, 1e-1]`, `A_im ≈ π·p`), so the phases `l·Δ·A_im` reach tens of
 /// radians. Empty when `B` has no fused kernels.
 ///
@@ -281,7 +283,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     }
     let was = enabled();
     let mut out = Vec::new();
-    for (h, p, l) in [(6usize, 4usize, 9usize), (5, 16, 64)] {
+    for (h, p, l) in [(6usize, 3usize, 9usize), (5, 16, 64)] {
         let normal = |dims: [usize; 2], std: f64| {
             Tensor::<B, 2>::random(dims, Distribution::Normal(0.0, std), device).inner()
         };

@@ -26,8 +26,8 @@ fn reduce<F: Float>(phase: F) -> F {
     phase - F::round(phase / tau) * tau
 }
 
-/// `K[h, l]` (`k: [H, L]`, written contiguously), one unit per `(h, l)`, looping over the `P`
-/// modes. `reverse = 1` writes `K[h, L − 1 − l]` at `l` (the kernel reversed).
+/// `K[h, l]` (`k: [H, L]`, any strides: CUDA pads the rows of a fresh tensor to 16 bytes), one
+/// unit per `(h, l)`, looping over the `P` modes. `reverse = 1` writes `K[h, L − 1 − l]` at `l` (the kernel reversed).
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn s4d_kernel_forward<F: Float>(
@@ -81,12 +81,12 @@ pub fn s4d_kernel_forward<F: Float>(
         let phase = reduce::<F>(y * ef);
         acc += w_re * (emag * F::cos(phase)) - w_im * (emag * F::sin(phase));
     }
-    k[pos] = acc * F::new(2.0);
+    k[h * k.stride(0) + li * k.stride(1)] = acc * F::new(2.0);
 }
 
 /// The parameters' gradients from `dk: [H, L]` (any strides), one unit per `(h, p)`, looping
 /// over `l`: `d a_re_log`, `d a_im`, `d b_re`, `d b_im`, `d c_re`, `d c_im` (each `[H, P]`,
-/// contiguous) and `dt_part[h, p]`, whose sum over `p` is `d log_dt[h]`.
+/// any strides) and `dt_part[h, p]`, whose sum over `p` is `d log_dt[h]`.
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn s4d_kernel_backward<F: Float>(
@@ -183,11 +183,11 @@ pub fn s4d_kernel_backward<F: Float>(
     let g_dt = gs_re * ar + gs_im * ai;
     let g_ar = gs_re * dt + ga_re;
     let g_ai = gs_im * dt + ga_im;
-    d_a_re_log[pos] = g_ar * ar;
-    d_a_im[pos] = g_ai;
-    d_b_re[pos] = gb_re;
-    d_b_im[pos] = gb_im;
-    d_c_re[pos] = gc_re;
-    d_c_im[pos] = gc_im;
-    dt_part[pos] = g_dt * dt;
+    d_a_re_log[h * d_a_re_log.stride(0) + p * d_a_re_log.stride(1)] = g_ar * ar;
+    d_a_im[h * d_a_im.stride(0) + p * d_a_im.stride(1)] = g_ai;
+    d_b_re[h * d_b_re.stride(0) + p * d_b_re.stride(1)] = gb_re;
+    d_b_im[h * d_b_im.stride(0) + p * d_b_im.stride(1)] = gb_im;
+    d_c_re[h * d_c_re.stride(0) + p * d_c_re.stride(1)] = gc_re;
+    d_c_im[h * d_c_im.stride(0) + p * d_c_im.stride(1)] = gc_im;
+    dt_part[h * dt_part.stride(0) + p * dt_part.stride(1)] = g_dt * dt;
 }
