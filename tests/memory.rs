@@ -825,8 +825,8 @@ fn fused_s4d_kernel_equals_generic_on_wgpu() {
     let reports = fpmem::memory::s4d_fused::check_fused::<W>(&device, 1e-5).unwrap();
     assert_eq!(
         reports.len(),
-        8,
-        "2 shapes × forward/reversed × K, gradients"
+        12,
+        "2 shapes × forward/reversed × K, gradients; 2 shapes × Toeplitz, gradient"
     );
     assert_all_passed(&reports);
     assert!(fpmem::memory::s4d_fused::enabled());

@@ -379,11 +379,10 @@ impl<B: Backend> S4dLayer<B> {
         let kernel = self.conv_kernel(l, false, disc.as_ref());
 
         // Toeplitz T[h, t, s] = K[h, t − s] for t ≥ s, else 0.
-        let steps = Tensor::<B, 1, Int>::arange(0..l as i64, &device);
-        let lag = steps.clone().reshape([l, 1]) - steps.reshape([1, l]); // t − s, [L, L]
-        let lower = lag.clone().greater_equal_elem(0).float().reshape([1, l, l]);
-        let idx = lag.clamp_min(0).reshape([l * l]);
-        let toeplitz = kernel.select(1, idx).reshape([h, l, l]) * lower;
+        let toeplitz = match super::s4d_fused::toeplitz(kernel) {
+            Ok(t) => t,
+            Err(kernel) => super::s4d_fused::toeplitz_generic(kernel),
+        };
 
         // y[h, b, t] = Σ_s T[h, t, s]·u[h, b, s]
         let u_h = u.clone().permute([2, 0, 1]); // [H, N, L]

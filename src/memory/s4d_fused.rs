@@ -53,9 +53,38 @@ pub(crate) fn kernel<B: Backend>(
     Err(params)
 }
 
+/// The convolution's Toeplitz matrix `T: [H, L, L]`, `T[h, t, s] = K[h, t − s]` for `t ≥ s`,
+/// else 0, from `k: [H, L]` as one launch forward and one backward (`dK[h, d] = Σ_t dT[h, t,
+/// t − d]`, one unit per entry of `K`), when `B` has the kernels and they are on; else `k`
+/// back (for [`toeplitz_generic`]). Burn's `select` that the tensor-op form uses is
+/// differentiated by a `select_assign` that walks the `L²` indices one after another: 2.1 ms
+/// per backward pass at `[512, 64]` on an H200 (Nsight Compute, 2026-12-21), a third of the
+/// criterion S4D's forward + backward.
+pub(crate) fn toeplitz<B: Backend>(k: Tensor<B, 2>) -> Result<Tensor<B, 3>, Tensor<B, 2>> {
+    #[cfg(any(feature = "cuda", feature = "wgpu"))]
+    if enabled() && crate::cube::is_raw_cube::<B>() {
+        return imp::dispatch_toeplitz(k);
+    }
+    Err(k)
+}
+
+/// [`toeplitz`] in tensor operations (`select` of the lags `t − s`, masked): the reference.
+pub(crate) fn toeplitz_generic<B: Backend>(k: Tensor<B, 2>) -> Tensor<B, 3> {
+    use burn::tensor::Int;
+    let [h, l] = k.dims();
+    let device = k.device();
+    let steps = Tensor::<B, 1, Int>::arange(0..l as i64, &device);
+    let lag = steps.clone().reshape([l, 1]) - steps.reshape([1, l]); // t − s, [L, L]
+    let lower = lag.clone().greater_equal_elem(0).float().reshape([1, l, l]);
+    let idx = lag.clamp_min(0).reshape([l * l]);
+    k.select(1, idx).reshape([h, l, l]) * lower
+}
+
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod imp {
-    use super::super::s4d_kernel::{s4d_kernel_backward, s4d_kernel_forward};
+    use super::super::s4d_kernel::{
+        s4d_kernel_backward, s4d_kernel_forward, toeplitz_backward, toeplitz_forward,
+    };
     use super::Params;
     #[cfg(feature = "cuda")]
     use crate::cube::CudaRaw;
@@ -89,6 +118,65 @@ mod imp {
             Err(back) => back,
         };
         Err(params)
+    }
+
+    pub(super) fn dispatch_toeplitz<B: Backend>(
+        k: Tensor<B, 2>,
+    ) -> Result<Tensor<B, 3>, Tensor<B, 2>> {
+        #[cfg(feature = "cuda")]
+        let k = match toeplitz_on::<B, CudaRaw>(k) {
+            Ok(t) => return Ok(t),
+            Err(back) => back,
+        };
+        #[cfg(feature = "wgpu")]
+        let k = match toeplitz_on::<B, WgpuRaw>(k) {
+            Ok(t) => return Ok(t),
+            Err(back) => back,
+        };
+        Err(k)
+    }
+
+    /// The Toeplitz operation when `B` is `Raw` or `Autodiff<Raw>`.
+    fn toeplitz_on<B: Backend, Raw: Fused>(k: Tensor<B, 2>) -> Result<Tensor<B, 3>, Tensor<B, 2>> {
+        let k = match run_as::<_, Tensor<Raw, 2>, _, Tensor<Raw, 3>>(k, |k| {
+            wrap(Raw::toeplitz(prim(k)))
+        }) {
+            Ok(t) => return Ok(t),
+            Err(back) => back,
+        };
+        run_as::<_, Tensor<Autodiff<Raw>, 2>, _, Tensor<Autodiff<Raw>, 3>>(k, |k| {
+            let k = prim(k);
+            wrap(
+                match ToeplitzBackward
+                    .prepare::<NoCheckpointing>([k.node.clone()])
+                    .compute_bound()
+                    .stateful()
+                {
+                    OpsKind::Tracked(prep) => prep.finish((), Raw::toeplitz(k.primitive)),
+                    OpsKind::UnTracked(prep) => prep.finish(Raw::toeplitz(k.primitive)),
+                },
+            )
+        })
+    }
+
+    /// The Toeplitz operation's backward step; parents `K`.
+    #[derive(Debug)]
+    struct ToeplitzBackward;
+
+    impl<B: Fused> Backward<B, 1> for ToeplitzBackward {
+        type State = ();
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 1>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let dt = grads.consume::<B>(&ops.node);
+            if let Some(node) = ops.parents.into_iter().next().flatten() {
+                grads.register::<B>(node.id, B::toeplitz_backward(dt));
+            }
+        }
     }
 
     /// The seven primitives in `Params` order.
@@ -142,6 +230,10 @@ mod imp {
     }
 
     trait Fused: Backend {
+        /// `T: [H, L, L]` from `k: [H, L]`.
+        fn toeplitz(k: FloatTensor<Self>) -> FloatTensor<Self>;
+        /// `dK: [H, L]` from `dt: [H, L, L]`.
+        fn toeplitz_backward(dt: FloatTensor<Self>) -> FloatTensor<Self>;
         /// `K: [H, L]` from the seven parameters.
         fn forward(params: &[FloatTensor<Self>; 7], len: usize, reverse: bool)
         -> FloatTensor<Self>;
@@ -157,6 +249,40 @@ mod imp {
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
         for CubeBackend<R, F, I, BT>
     {
+        fn toeplitz(k: CubeTensor<R>) -> CubeTensor<R> {
+            let [h, l] = k.meta.shape().dims::<2>();
+            let t: CubeTensor<R> = prim(crate::cube::empty::<Self, 3>([h, l, l], &k.device));
+            let client = k.client.clone();
+            let (count, dim) = elementwise_dims(&client, h * l * l);
+            toeplitz_forward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                k.into_tensor_arg(),
+                t.clone().into_tensor_arg(),
+                h,
+                l,
+            );
+            t
+        }
+
+        fn toeplitz_backward(dt: CubeTensor<R>) -> CubeTensor<R> {
+            let [h, l, _] = dt.meta.shape().dims::<3>();
+            let dk: CubeTensor<R> = prim(crate::cube::empty::<Self, 2>([h, l], &dt.device));
+            let client = dt.client.clone();
+            let (count, dim) = elementwise_dims(&client, h * l);
+            toeplitz_backward::launch::<F, R>(
+                &client,
+                count,
+                dim,
+                dt.into_tensor_arg(),
+                dk.clone().into_tensor_arg(),
+                h,
+                l,
+            );
+            dk
+        }
+
         fn forward(params: &[CubeTensor<R>; 7], len: usize, reverse: bool) -> CubeTensor<R> {
             let [h, p] = params[1].meta.shape().dims::<2>();
             let device = params[0].device.clone();
@@ -268,7 +394,8 @@ mod imp {
 /// not multiples of four floats, so on CUDA both kernels' outputs are pitched
 /// ([`crate::set_pitched_outputs`] says why that matters). The parameters are drawn around the S4D-Lin
 /// initialisation (`Δ ∈ [1e-3, 1e-1]`, `A_im ≈ π·p`), so the phases `l·Δ·A_im` reach tens of
-/// radians. Empty when `B` has no fused kernels.
+/// radians. Then the Toeplitz matrix of a random `K` (the fused `toeplitz`) and `K`'s gradient, at
+/// `[6, 9]` and `[5, 64]`. Empty when `B` has no fused kernels.
 ///
 /// # Errors
 /// None of its own (kept `Result` like the other checks).
@@ -382,6 +509,45 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
                 format!("÷ max(1, max |grad|): {}", detail.join(", ")),
             ));
         }
+    }
+    // The Toeplitz matrix of a random K, and K's gradient of Σ T ⊙ G.
+    for (h, l) in [(6usize, 9usize), (5, 64)] {
+        let k0 = Tensor::<B, 2>::random([h, l], Distribution::Normal(0.0, 1.0), device).inner();
+        let g = Tensor::<B, 3>::random([h, l, l], Distribution::Normal(0.0, 1.0), device).inner();
+        let run = |fused: bool| {
+            set_enabled(fused);
+            let k = Tensor::<B, 2>::from_inner(k0.clone()).require_grad();
+            let t = match toeplitz(k.clone()) {
+                Ok(t) => t,
+                Err(k) => toeplitz_generic(k),
+            };
+            let grads = (t.clone() * Tensor::<B, 3>::from_inner(g.clone()))
+                .sum()
+                .backward();
+            let dk = k.grad(&grads).map(|d| d.reshape([h * l]));
+            (t.inner().reshape([h * l * l]), dk)
+        };
+        let (t_f, d_f) = run(true);
+        let (t_g, d_g) = run(false);
+        let name = format!("toeplitz/H{h}-L{l}");
+        out.push(CheckReport::diff(
+            "fused_vs_generic/outputs",
+            &name,
+            max_rel_diff(t_f, t_g),
+            tol,
+            "T, ÷ max(1, max |T|)".into(),
+        ));
+        let d = match (d_f, d_g) {
+            (Some(a), Some(b)) => max_rel_diff(a, b),
+            _ => f32::INFINITY,
+        };
+        out.push(CheckReport::diff(
+            "fused_vs_generic/gradients",
+            &name,
+            d,
+            tol,
+            "K, ÷ max(1, max |grad|)".into(),
+        ));
     }
     set_enabled(was);
     Ok(out)

@@ -1,6 +1,7 @@
 //! CubeCL kernels of [`super::s4d_fused`]: the S4D convolution kernel `K: [H, L]` from the
 //! layer's parameters in one launch, and its gradients in one launch (plus a sum over the modes
-//! for `log Δ`). Every parameter tensor is indexed through its own strides.
+//! for `log Δ`); and the convolution's Toeplitz matrix from `K`, one launch each way. Every
+//! tensor is indexed through its own strides.
 //!
 //! Per channel `h` and mode `p` (the same arithmetic as `S4dLayer::discretize` and `powers`):
 //!
@@ -190,4 +191,45 @@ pub fn s4d_kernel_backward<F: Float>(
     d_c_re[h * d_c_re.stride(0) + p * d_c_re.stride(1)] = gc_re;
     d_c_im[h * d_c_im.stride(0) + p * d_c_im.stride(1)] = gc_im;
     dt_part[h * dt_part.stride(0) + p * dt_part.stride(1)] = g_dt * dt;
+}
+
+/// The Toeplitz matrix of the convolution, `T[h, t, s] = K[h, t − s]` for `t ≥ s`, else 0
+/// (`k: [H, L]`, `t: [H, L, L]`, any strides), one unit per entry of `T`.
+#[cube(launch)]
+pub fn toeplitz_forward<F: Float>(k: &Tensor<F>, t: &mut Tensor<F>, channels: usize, len: usize) {
+    let pos = ABSOLUTE_POS;
+    if pos >= channels * len * len {
+        terminate!();
+    }
+    let h = pos / (len * len);
+    let rem = pos % (len * len);
+    let ti = rem / len;
+    let si = rem % len;
+    let mut v = F::new(0.0);
+    if ti >= si {
+        v = k[h * k.stride(0) + (ti - si) * k.stride(1)];
+    }
+    t[h * t.stride(0) + ti * t.stride(1) + si * t.stride(2)] = v;
+}
+
+/// `dK[h, d] = Σ_{t ≥ d} dT[h, t, t − d]`, the sum along the `d`-th lower diagonal (`dt: [H, L,
+/// L]`, `dk: [H, L]`, any strides), one unit per `(h, d)`.
+#[cube(launch)]
+pub fn toeplitz_backward<F: Float>(
+    dt: &Tensor<F>,
+    dk: &mut Tensor<F>,
+    channels: usize,
+    len: usize,
+) {
+    let pos = ABSOLUTE_POS;
+    if pos >= channels * len {
+        terminate!();
+    }
+    let h = pos / len;
+    let d = pos % len;
+    let mut acc = F::new(0.0);
+    for ti in d..len {
+        acc += dt[h * dt.stride(0) + ti * dt.stride(1) + (ti - d) * dt.stride(2)];
+    }
+    dk[h * dk.stride(0) + d * dk.stride(1)] = acc;
 }
