@@ -189,7 +189,7 @@ static PITCHED: Switch = Switch::new_off("FPMEM_PITCHED_OUTPUTS");
 /// bytes, so `[6, 9]` f32 has strides `[12, 1]`. A kernel that writes its output at the linear
 /// position `h·L + l` instead of through the strides is then wrong on CUDA whenever a row is
 /// not a multiple of four floats, and right on WGPU and at the paper's shapes. With this on,
-/// those outputs come from [`empty`] as views of rows 64 elements wider on every backend, so
+/// those outputs come from `cube::empty` as views of rows 64 elements wider on every backend, so
 /// the WGPU tests see the same hazard.
 pub fn set_pitched_outputs(on: bool) {
     PITCHED.set(on);

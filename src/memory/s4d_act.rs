@@ -74,7 +74,7 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
 /// If the last dimension is odd (as Burn's `glu`); the S4D layer's is `2H`.
 pub fn glu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     assert!(
-        x.dims()[D - 1] % 2 == 0,
+        x.dims()[D - 1].is_multiple_of(2),
         "glu needs an even last dimension, got {:?}",
         x.dims()
     );
