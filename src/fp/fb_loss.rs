@@ -386,7 +386,7 @@ pub fn check_fused<B: AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_rel_diff};
+    use crate::memory::conformance::{CheckReport, grad_rel_diff, max_rel_diff};
     use burn::tensor::Distribution;
     if !available::<B>() {
         return Ok(Vec::new());
@@ -451,10 +451,7 @@ pub fn check_fused<B: AutodiffBackend>(
         let worst = g_f
             .into_iter()
             .zip(g_g)
-            .map(|pair| match pair {
-                (Some(a), Some(b)) => max_rel_diff(a, b),
-                _ => f32::INFINITY,
-            })
+            .map(|(a, b)| grad_rel_diff(a, b))
             .fold(0.0, f32::max);
         out.push(CheckReport::diff(
             "fused_vs_generic/gradients",

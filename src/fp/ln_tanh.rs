@@ -367,7 +367,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_abs_diff, max_rel_diff};
+    use crate::memory::conformance::{CheckReport, grad_rel_diff, max_abs_diff};
     use burn::nn::LayerNormConfig;
     use burn::tensor::Distribution;
     if !available::<B>() {
@@ -419,10 +419,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         ));
         let mut worst = 0.0f32;
         for (a, b) in g_f.into_iter().zip(g_g) {
-            worst = worst.max(match (a, b) {
-                (Some(a), Some(b)) => max_rel_diff(a, b),
-                _ => f32::INFINITY,
-            });
+            worst = worst.max(grad_rel_diff(a, b));
         }
         out.push(CheckReport::diff(
             "fused_vs_generic/gradients",
@@ -465,10 +462,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         ));
         let mut worst = 0.0f32;
         for (a, b) in g_f.into_iter().zip(g_g) {
-            worst = worst.max(match (a, b) {
-                (Some(a), Some(b)) => max_rel_diff(a, b),
-                _ => f32::INFINITY,
-            });
+            worst = worst.max(grad_rel_diff(a, b));
         }
         out.push(CheckReport::diff(
             "fused_vs_generic/gradients",

@@ -339,7 +339,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_abs_diff, max_rel_diff};
+    use crate::memory::conformance::{CheckReport, grad_rel_diff, max_abs_diff};
     use burn::tensor::Distribution;
     if !available::<B>() {
         return Ok(Vec::new());
@@ -415,10 +415,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             "x".into(),
         ));
         if biased {
-            let db = match (gb_f.flatten(), gb_g.flatten()) {
-                (Some(a), Some(b)) => max_rel_diff(a, b),
-                _ => f32::INFINITY,
-            };
+            let db = grad_rel_diff(gb_f.flatten(), gb_g.flatten());
             out.push(CheckReport::diff(
                 "fused_vs_generic/gradients",
                 name,

@@ -217,6 +217,18 @@ pub fn max_rel_diff<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>
     max_abs_diff(a, b) / scale
 }
 
+/// [`max_rel_diff`] of two gradients; `inf` when either is missing (it did not reach its
+/// parameter).
+pub fn grad_rel_diff<B: Backend, const D: usize>(
+    a: Option<Tensor<B, D>>,
+    b: Option<Tensor<B, D>>,
+) -> f32 {
+    match (a, b) {
+        (Some(a), Some(b)) => max_rel_diff(a, b),
+        _ => f32::INFINITY,
+    }
+}
+
 /// `max |a − b|`; `inf` when the shapes differ.
 pub fn max_abs_diff<B: Backend, const D: usize>(a: Tensor<B, D>, b: Tensor<B, D>) -> f32 {
     if a.dims() != b.dims() {

@@ -257,7 +257,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_rel_diff};
+    use crate::memory::conformance::{CheckReport, grad_rel_diff, max_rel_diff};
     use burn::tensor::Distribution;
     if !crate::cube::is_raw_cube::<B>() {
         return Ok(Vec::new());
@@ -305,10 +305,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
                 tol,
                 "÷ max(1, max |ref|)".into(),
             ));
-            let d = match (g_f, g_g) {
-                (Some(a), Some(b)) => max_rel_diff(a, b),
-                _ => f32::INFINITY,
-            };
+            let d = grad_rel_diff(g_f, g_g);
             out.push(CheckReport::diff(
                 "fused_vs_generic/gradients",
                 &name,

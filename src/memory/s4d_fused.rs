@@ -403,7 +403,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
     device: &B::Device,
     tol: f32,
 ) -> crate::Result<Vec<crate::memory::conformance::CheckReport>> {
-    use crate::memory::conformance::{CheckReport, max_rel_diff};
+    use crate::memory::conformance::{CheckReport, grad_rel_diff, max_rel_diff};
     use burn::tensor::{Distribution, TensorData};
     if !crate::cube::is_raw_cube::<B>() {
         return Ok(Vec::new());
@@ -490,10 +490,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             let mut worst = 0.0f32;
             let mut detail = Vec::new();
             for ((a, b), n) in g_f.into_iter().zip(g_g).zip(names) {
-                let d = match (a, b) {
-                    (Some(a), Some(b)) => max_rel_diff(a, b),
-                    _ => f32::INFINITY,
-                };
+                let d = grad_rel_diff(a, b);
                 worst = if d.is_nan() || worst.is_nan() {
                     f32::NAN
                 } else {
@@ -537,10 +534,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
             tol,
             "T, ÷ max(1, max |T|)".into(),
         ));
-        let d = match (d_f, d_g) {
-            (Some(a), Some(b)) => max_rel_diff(a, b),
-            _ => f32::INFINITY,
-        };
+        let d = grad_rel_diff(d_f, d_g);
         out.push(CheckReport::diff(
             "fused_vs_generic/gradients",
             &name,

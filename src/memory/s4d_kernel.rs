@@ -27,6 +27,97 @@ fn reduce<F: Float>(phase: F) -> F {
     phase - F::round(phase / tau) * tau
 }
 
+/// The power `e(l)` of kernel entry `l`: `l`, or `L − 1 − l` when `reverse = 1`.
+#[cube]
+fn exponent<F: Float>(li: usize, len: usize, reverse: u32) -> F {
+    let mut e = li;
+    if reverse == 1 {
+        e = len - 1 - li;
+    }
+    F::cast_from(e)
+}
+
+/// One mode `(h, p)` of a layer, discretised (module doc): what the forward kernel needs per
+/// mode (`x + i·y = Δ·A`, `W = C·B̄`) and what the backward kernel's chain rule reuses.
+#[derive(CubeType, Clone, Copy)]
+struct Mode<F: Float> {
+    /// `A = ar + i·ai`.
+    ar: F,
+    ai: F,
+    /// `s = Δ·A = x + i·y`.
+    x: F,
+    y: F,
+    /// `Ā = exp(s)`.
+    abar_re: F,
+    abar_im: F,
+    /// `|A|²`.
+    den: F,
+    /// `q = (Ā − 1)/A`.
+    q_re: F,
+    q_im: F,
+    /// `B`, `B̄ = B·q`, `C`, `W = C·B̄`.
+    br: F,
+    bi: F,
+    bb_re: F,
+    bb_im: F,
+    cr: F,
+    ci: F,
+    w_re: F,
+    w_im: F,
+}
+
+/// Mode `(h, p)` of the parameters (each `[H, P]`, through its strides), with `Δ = dt`.
+#[cube]
+#[allow(clippy::too_many_arguments)]
+fn mode<F: Float>(
+    a_re_log: &Tensor<F>,
+    a_im: &Tensor<F>,
+    b_re: &Tensor<F>,
+    b_im: &Tensor<F>,
+    c_re: &Tensor<F>,
+    c_im: &Tensor<F>,
+    h: usize,
+    p: usize,
+    dt: F,
+) -> Mode<F> {
+    let ar = F::new(0.0) - F::exp(a_re_log[h * a_re_log.stride(0) + p * a_re_log.stride(1)]);
+    let ai = a_im[h * a_im.stride(0) + p * a_im.stride(1)];
+    let x = ar * dt;
+    let y = ai * dt;
+    let mag = F::exp(x);
+    let abar_re = mag * F::cos(y);
+    let abar_im = mag * F::sin(y);
+    let num_re = abar_re - F::new(1.0);
+    let den = ar * ar + ai * ai;
+    let q_re = (num_re * ar + abar_im * ai) / den;
+    let q_im = (abar_im * ar - num_re * ai) / den;
+    let br = b_re[h * b_re.stride(0) + p * b_re.stride(1)];
+    let bi = b_im[h * b_im.stride(0) + p * b_im.stride(1)];
+    let bb_re = br * q_re - bi * q_im;
+    let bb_im = br * q_im + bi * q_re;
+    let cr = c_re[h * c_re.stride(0) + p * c_re.stride(1)];
+    let ci = c_im[h * c_im.stride(0) + p * c_im.stride(1)];
+    Mode::<F> {
+        ar,
+        ai,
+        x,
+        y,
+        abar_re,
+        abar_im,
+        den,
+        q_re,
+        q_im,
+        br,
+        bi,
+        bb_re,
+        bb_im,
+        cr,
+        ci,
+        w_re: cr * bb_re - ci * bb_im,
+        w_im: cr * bb_im + ci * bb_re,
+    }
+}
+
 /// `K[h, l]` (`k: [H, L]`, any strides: CUDA pads the rows of a fresh tensor to 16 bytes), one
 /// unit per `(h, l)`, looping over the `P` modes. `reverse = 1` writes `K[h, L − 1 − l]` at `l` (the kernel reversed).
 #[cube(launch)]
@@ -51,36 +142,14 @@ pub fn s4d_kernel_forward<F: Float>(
     }
     let h = pos / len;
     let li = pos % len;
-    let mut e = li;
-    if reverse == 1 {
-        e = len - 1 - li;
-    }
-    let ef = F::cast_from(e);
+    let ef = exponent::<F>(li, len, reverse);
     let dt = F::exp(log_dt[h * log_dt.stride(0)]);
     let mut acc = F::new(0.0);
     for p in 0..modes {
-        let ar = F::new(0.0) - F::exp(a_re_log[h * a_re_log.stride(0) + p * a_re_log.stride(1)]);
-        let ai = a_im[h * a_im.stride(0) + p * a_im.stride(1)];
-        let x = ar * dt;
-        let y = ai * dt;
-        let mag = F::exp(x);
-        let abar_re = mag * F::cos(y);
-        let abar_im = mag * F::sin(y);
-        let num_re = abar_re - F::new(1.0);
-        let den = ar * ar + ai * ai;
-        let q_re = (num_re * ar + abar_im * ai) / den;
-        let q_im = (abar_im * ar - num_re * ai) / den;
-        let br = b_re[h * b_re.stride(0) + p * b_re.stride(1)];
-        let bi = b_im[h * b_im.stride(0) + p * b_im.stride(1)];
-        let bb_re = br * q_re - bi * q_im;
-        let bb_im = br * q_im + bi * q_re;
-        let cr = c_re[h * c_re.stride(0) + p * c_re.stride(1)];
-        let ci = c_im[h * c_im.stride(0) + p * c_im.stride(1)];
-        let w_re = cr * bb_re - ci * bb_im;
-        let w_im = cr * bb_im + ci * bb_re;
-        let emag = F::exp(x * ef);
-        let phase = reduce::<F>(y * ef);
-        acc += w_re * (emag * F::cos(phase)) - w_im * (emag * F::sin(phase));
+        let m = mode::<F>(a_re_log, a_im, b_re, b_im, c_re, c_im, h, p, dt);
+        let emag = F::exp(m.x * ef);
+        let phase = reduce::<F>(m.y * ef);
+        acc += m.w_re * (emag * F::cos(phase)) - m.w_im * (emag * F::sin(phase));
     }
     k[h * k.stride(0) + li * k.stride(1)] = acc * F::new(2.0);
 }
@@ -118,25 +187,7 @@ pub fn s4d_kernel_backward<F: Float>(
     let h = pos / modes;
     let p = pos % modes;
     let dt = F::exp(log_dt[h * log_dt.stride(0)]);
-    let ar = F::new(0.0) - F::exp(a_re_log[h * a_re_log.stride(0) + p * a_re_log.stride(1)]);
-    let ai = a_im[h * a_im.stride(0) + p * a_im.stride(1)];
-    let x = ar * dt;
-    let y = ai * dt;
-    let mag = F::exp(x);
-    let abar_re = mag * F::cos(y);
-    let abar_im = mag * F::sin(y);
-    let num_re = abar_re - F::new(1.0);
-    let den = ar * ar + ai * ai;
-    let q_re = (num_re * ar + abar_im * ai) / den;
-    let q_im = (abar_im * ar - num_re * ai) / den;
-    let br = b_re[h * b_re.stride(0) + p * b_re.stride(1)];
-    let bi = b_im[h * b_im.stride(0) + p * b_im.stride(1)];
-    let bb_re = br * q_re - bi * q_im;
-    let bb_im = br * q_im + bi * q_re;
-    let cr = c_re[h * c_re.stride(0) + p * c_re.stride(1)];
-    let ci = c_im[h * c_im.stride(0) + p * c_im.stride(1)];
-    let w_re = cr * bb_re - ci * bb_im;
-    let w_im = cr * bb_im + ci * bb_re;
+    let m = mode::<F>(a_re_log, a_im, b_re, b_im, c_re, c_im, h, p, dt);
 
     // Over the kernel's entries: G_W = Σ 2g·conj(E), G_s (from E) = Σ 2·e·g·conj(W·E).
     let mut gw_re = F::new(0.0);
@@ -144,47 +195,43 @@ pub fn s4d_kernel_backward<F: Float>(
     let mut gs_re = F::new(0.0);
     let mut gs_im = F::new(0.0);
     for li in 0..len {
-        let mut e = li;
-        if reverse == 1 {
-            e = len - 1 - li;
-        }
-        let ef = F::cast_from(e);
+        let ef = exponent::<F>(li, len, reverse);
         let g = dk[h * dk.stride(0) + li * dk.stride(1)] * F::new(2.0);
-        let emag = F::exp(x * ef);
-        let phase = reduce::<F>(y * ef);
+        let emag = F::exp(m.x * ef);
+        let phase = reduce::<F>(m.y * ef);
         let e_re = emag * F::cos(phase);
         let e_im = emag * F::sin(phase);
         gw_re += g * e_re;
         gw_im -= g * e_im;
-        let z_re = w_re * e_re - w_im * e_im;
-        let z_im = w_re * e_im + w_im * e_re;
+        let z_re = m.w_re * e_re - m.w_im * e_im;
+        let z_im = m.w_re * e_im + m.w_im * e_re;
         gs_re += g * ef * z_re;
         gs_im -= g * ef * z_im;
     }
     // W = C·B̄, B̄ = B·q.
-    let gc_re = gw_re * bb_re + gw_im * bb_im;
-    let gc_im = gw_im * bb_re - gw_re * bb_im;
-    let gbb_re = gw_re * cr + gw_im * ci;
-    let gbb_im = gw_im * cr - gw_re * ci;
-    let gb_re = gbb_re * q_re + gbb_im * q_im;
-    let gb_im = gbb_im * q_re - gbb_re * q_im;
-    let gq_re = gbb_re * br + gbb_im * bi;
-    let gq_im = gbb_im * br - gbb_re * bi;
+    let gc_re = gw_re * m.bb_re + gw_im * m.bb_im;
+    let gc_im = gw_im * m.bb_re - gw_re * m.bb_im;
+    let gbb_re = gw_re * m.cr + gw_im * m.ci;
+    let gbb_im = gw_im * m.cr - gw_re * m.ci;
+    let gb_re = gbb_re * m.q_re + gbb_im * m.q_im;
+    let gb_im = gbb_im * m.q_re - gbb_re * m.q_im;
+    let gq_re = gbb_re * m.br + gbb_im * m.bi;
+    let gq_im = gbb_im * m.br - gbb_re * m.bi;
     // q = N / A: G_N = conj(1/A)·G_q, G_A = conj(−q/A)·G_q.
-    let gn_re = (ar * gq_re - ai * gq_im) / den;
-    let gn_im = (ar * gq_im + ai * gq_re) / den;
-    let qa_re = (q_re * ar + q_im * ai) / den;
-    let qa_im = (q_im * ar - q_re * ai) / den;
+    let gn_re = (m.ar * gq_re - m.ai * gq_im) / m.den;
+    let gn_im = (m.ar * gq_im + m.ai * gq_re) / m.den;
+    let qa_re = (m.q_re * m.ar + m.q_im * m.ai) / m.den;
+    let qa_im = (m.q_im * m.ar - m.q_re * m.ai) / m.den;
     let ga_re = F::new(0.0) - qa_re * gq_re - qa_im * gq_im;
     let ga_im = qa_im * gq_re - qa_re * gq_im;
     // N = Ā − 1, Ā = exp(s): G_s += conj(Ā)·G_N.
-    gs_re += abar_re * gn_re + abar_im * gn_im;
-    gs_im += abar_re * gn_im - abar_im * gn_re;
+    gs_re += m.abar_re * gn_re + m.abar_im * gn_im;
+    gs_im += m.abar_re * gn_im - m.abar_im * gn_re;
     // s = Δ·A; A_re = −exp(a_re_log), Δ = exp(log_dt).
-    let g_dt = gs_re * ar + gs_im * ai;
+    let g_dt = gs_re * m.ar + gs_im * m.ai;
     let g_ar = gs_re * dt + ga_re;
     let g_ai = gs_im * dt + ga_im;
-    d_a_re_log[h * d_a_re_log.stride(0) + p * d_a_re_log.stride(1)] = g_ar * ar;
+    d_a_re_log[h * d_a_re_log.stride(0) + p * d_a_re_log.stride(1)] = g_ar * m.ar;
     d_a_im[h * d_a_im.stride(0) + p * d_a_im.stride(1)] = g_ai;
     d_b_re[h * d_b_re.stride(0) + p * d_b_re.stride(1)] = gb_re;
     d_b_im[h * d_b_im.stride(0) + p * d_b_im.stride(1)] = gb_im;
