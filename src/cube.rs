@@ -61,6 +61,15 @@ pub(crate) type CudaRaw = burn_cubecl::CubeBackend<cubecl::cuda::CudaRuntime, f3
 #[cfg(feature = "wgpu")]
 pub(crate) type WgpuRaw = burn_cubecl::CubeBackend<cubecl::wgpu::WgpuRuntime, f32, i32, u32>;
 
+/// `t` as a CUDA tensor when its runtime `R` is CUDA's (the fast paths that call CUDA libraries
+/// directly: cuBLAS, the one-task GRU recurrence).
+#[cfg(feature = "cuda")]
+pub(crate) fn as_cuda<R: burn_cubecl::CubeRuntime>(
+    t: &burn_cubecl::tensor::CubeTensor<R>,
+) -> Option<&burn_cubecl::tensor::CubeTensor<cubecl::cuda::CudaRuntime>> {
+    (t as &dyn std::any::Any).downcast_ref()
+}
+
 /// Whether `B` is [`CudaRaw`], with or without `Autodiff` (always `false` in builds without
 /// `cuda`, where `B` goes unused).
 #[allow(clippy::extra_unused_type_parameters)]

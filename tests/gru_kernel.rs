@@ -34,14 +34,15 @@ fn fused_gru_equals_generic_on_wgpu() {
         }
         assert_eq!(
             reports.len(),
-            9,
-            "three GRU cases × outputs, state, gradients"
+            12,
+            "three GRU cases × repeat, outputs, state, gradients"
         );
         assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
         let ran = gru_fused::persistent_launches() - launches;
         if persistent {
-            // 1-layer and 2-layer narrow cases: 3 layers, each a forward and a backward pass.
-            assert_eq!(ran, 6, "persistent kernels launched");
+            // 1-layer and 2-layer narrow cases: 3 layers, each a forward and a backward pass,
+            // and every case runs its fused pass twice.
+            assert_eq!(ran, 12, "persistent kernels launched");
         } else {
             assert_eq!(ran, 0, "persistent kernels launched while off");
         }

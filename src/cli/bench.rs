@@ -70,6 +70,11 @@ pub struct UpdateArgs {
     /// step (target, forward, backward, Adam, Polyak; `fpmem::profile`) and print their medians.
     #[arg(long)]
     pub phases: bool,
+    /// After the timed steps, run 8 × `--steps` more under a sampling profiler of the host
+    /// threads and write where their time went to this file (builds with the `host-profile`
+    /// feature; see `src/cli/host_profile.rs`).
+    #[arg(long)]
+    pub host_profile: Option<std::path::PathBuf>,
 }
 
 struct Shapes {
@@ -146,6 +151,17 @@ impl<B: AutodiffBackend> AgentTask<B> for TimeUpdate<'_, B> {
                 }
             }
             crate::profile::set_enabled(false);
+        }
+        if let Some(path) = &self.args.host_profile {
+            let batch = &self.batch;
+            let steps = 8 * self.args.steps;
+            super::host_profile::profile(path, || {
+                for _ in 0..steps {
+                    agent.update(batch)?;
+                }
+                sync()
+            })
+            .map_err(|e| crate::Error::BadInput(format!("host profile: {e}")))?;
         }
         Ok(Timing {
             times,
@@ -406,6 +422,9 @@ pub fn run(cmd: BenchCommand) -> CliResult {
     };
     for &l in &args.window {
         let launches = gru_fused::persistent_launches();
+        let raw = gru_fused::raw_passes();
+        let graphs = gru_fused::raw_graphs();
+        let products = crate::matmul::cublas_products();
         let (t, fused, fused_optim, fused_ln) =
             crate::with_backend!(args.backend, |Bk, device| {
                 time_update::<Autodiff<Bk>>(&args, method, &s, l, &device)
@@ -428,16 +447,27 @@ pub fn run(cmd: BenchCommand) -> CliResult {
         let kind = |on: bool| if on { "fused" } else { "generic" };
         let gru_kind = if gru_fused::persistent_launches() > launches {
             "persistent"
+        } else if gru_fused::raw_passes() != raw {
+            "raw"
         } else {
             kind(fused)
         };
+        let g = gru_fused::raw_graphs();
+        let graphs = (g.0 - graphs.0, g.1 - graphs.1);
+        let matmul = if crate::matmul::cublas_products() > products {
+            "cublas"
+        } else {
+            crate::matmul::kernel().name()
+        };
         println!(
-            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"optim\": \"{}\", \"ln_tanh\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
+            "{{\"agent\": \"{}\", \"preset\": \"{}\", \"window\": {l}, \"gru_layers\": {}, \"backend\": \"{:?}\", \"gru_kernel\": \"{}\", \"matmul\": \"{matmul}\", \"gru_graphs\": [{}, {}], \"optim\": \"{}\", \"ln_tanh\": \"{}\", \"median_ms\": {:.2}, \"enqueue_ms\": {:.2}, \"first_s\": {:.1}, \"min_ms\": {:.2}, \"steps\": {}, \"phases_ms\": {{{phases}}}}}",
             args.agent,
             args.preset,
             args.gru_layers,
             args.backend,
             gru_kind,
+            graphs.0,
+            graphs.1,
             kind(fused_optim),
             kind(fused_ln),
             median(&t.times),

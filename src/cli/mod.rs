@@ -7,6 +7,7 @@ pub mod dataset;
 pub mod env;
 pub mod eval;
 pub mod experiment;
+mod host_profile;
 pub mod progress;
 pub mod quickstart;
 pub mod report;

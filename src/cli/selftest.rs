@@ -41,12 +41,17 @@ pub fn run(args: SelftestArgs) -> CliResult {
     );
     let mut print = |r: &conformance::CheckReport| {
         println!(
-            "{:<34} {:<12} {:>12.3e} {:>10.1e}  {}",
+            "{:<34} {:<12} {:>12.3e} {:>10.1e}  {}{}",
             r.check,
             r.model,
             r.max_abs_diff,
             r.tolerance,
-            if r.passed { "ok" } else { "FAILED" }
+            if r.passed { "ok" } else { "FAILED" },
+            if r.detail.is_empty() {
+                String::new()
+            } else {
+                format!("  ({})", r.detail)
+            }
         );
     };
     let reports = crate::with_backend!(args.backend, |B, device| {

@@ -26,9 +26,10 @@
 //! whatever the buffer held); only the products after it fall back. `fpmem selftest
 //! --tf32 --only precise-matmul` with `FPMEM_MATMUL=cublas` checks the path on a GPU.
 //!
-//! Decision: this is selected with `FPMEM_MATMUL=cublas` (or
-//! [`super::set_kernel`]`(Kernel::Cublas)`); TF32 off (`FPMEM_TF32=off`) still runs cubek's
-//! full-f32 unit kernel, so the references of `fpmem selftest` do not change.
+//! Decision: this is the default product on `--backend cuda` since 2026-12-23 (measured faster
+//! for every method, BENCHMARKS.md); `FPMEM_MATMUL=burn` (or [`super::set_kernel`]) selects
+//! CubeCL's instead. TF32 off (`FPMEM_TF32=off`) still runs cubek's full-f32 unit kernel, so the
+//! references of `fpmem selftest` do not change.
 
 use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -63,7 +64,10 @@ static WARNED: AtomicBool = AtomicBool::new(false);
 fn give_up(why: &str) {
     FAILED.store(true, Ordering::Relaxed);
     if !WARNED.swap(true, Ordering::Relaxed) {
-        eprintln!("fpmem: cuBLAS products off ({why}); CubeCL's matmul runs them instead");
+        eprintln!(
+            "fpmem: cuBLAS products off ({why}); CubeCL's matmul runs them instead \
+             (FPMEM_MATMUL=burn chooses that without this message)"
+        );
     }
 }
 
@@ -196,7 +200,7 @@ thread_local! {
 }
 
 /// The calling thread's stream for `tensor`'s device (discovered on first use).
-fn stream_of(tensor: &CubeTensor<CudaRuntime>) -> Option<usize> {
+pub(crate) fn stream_of(tensor: &CubeTensor<CudaRuntime>) -> Option<usize> {
     let id = tensor.device.to_id();
     if let Some(s) = STREAMS.with_borrow(|v| v.iter().find(|(d, _)| *d == id).map(|(_, s)| *s)) {
         return s;
@@ -210,7 +214,7 @@ fn stream_of(tensor: &CubeTensor<CudaRuntime>) -> Option<usize> {
 ///
 /// # Safety
 /// The CUDA context of the device must be current (it is after `get_resource`).
-unsafe fn handle_on(stream: usize) -> Option<cb::cublasHandle_t> {
+pub(crate) unsafe fn handle_on(stream: usize) -> Option<cb::cublasHandle_t> {
     let (mut h, mut set) = HANDLE.get();
     unsafe {
         if h == 0 {
@@ -227,11 +231,48 @@ unsafe fn handle_on(stream: usize) -> Option<cb::cublasHandle_t> {
             {
                 return None;
             }
+            // `cublasSetStream` resets the workspace to cuBLAS's default pool; a buffer of our
+            // own per stream keeps cuBLAS from allocating one per captured CUDA graph
+            // (`crate::memory::gru_raw` captures the GRU's per-step loop).
+            if let Some(ws) = workspace(stream) {
+                cb::cublasSetWorkspace_v2(
+                    h as cb::cublasHandle_t,
+                    ws as *mut core::ffi::c_void,
+                    WORKSPACE_BYTES,
+                );
+            }
             set = stream;
         }
     }
     HANDLE.set((h, set));
     Some(h as cb::cublasHandle_t)
+}
+
+/// cuBLAS's workspace per stream (as PyTorch sizes it on Hopper).
+const WORKSPACE_BYTES: usize = 32 << 20;
+
+thread_local! {
+    /// The device thread's cuBLAS workspace of each stream, `(stream, device address)`.
+    static WORKSPACES: RefCell<Vec<(usize, u64)>> = const { RefCell::new(Vec::new()) };
+}
+
+/// The workspace of `stream`, allocated at first use (`None` where the allocation failed: cuBLAS
+/// then keeps its default pool).
+///
+/// # Safety
+/// The device's context must be current.
+unsafe fn workspace(stream: usize) -> Option<u64> {
+    use cudarc::driver::sys as cu;
+    if let Some(w) = WORKSPACES.with_borrow(|v| v.iter().find(|(s, _)| *s == stream).map(|w| w.1)) {
+        return Some(w);
+    }
+    let mut ptr: cu::CUdeviceptr = 0;
+    // SAFETY: a plain device allocation in the current context, kept for the process.
+    if unsafe { cu::cuMemAlloc_v2(&mut ptr, WORKSPACE_BYTES) } != cu::CUresult::CUDA_SUCCESS {
+        return None;
+    }
+    WORKSPACES.with_borrow_mut(|v| v.push((stream, ptr)));
+    Some(ptr)
 }
 
 /// `out = a·b` through cuBLAS (f32 operands of equal batch dimensions, `out` allocated with the
@@ -279,14 +320,6 @@ pub(crate) fn product(
             return;
         };
         let (pa, pb, pc) = (ra.resource().ptr, rb.resource().ptr, rc.resource().ptr);
-        let (alpha, beta) = (1.0f32, 0.0f32);
-        let op = |t: bool| {
-            if t {
-                cb::cublasOperation_t::CUBLAS_OP_T
-            } else {
-                cb::cublasOperation_t::CUBLAS_OP_N
-            }
-        };
         // SAFETY: the pointers are the live buffers of the three bindings (held until this
         // task ends; the GPU reads them in stream order), the plan's sizes and strides are
         // within them by construction, and `get_resource` made the device's context current.
@@ -295,31 +328,7 @@ pub(crate) fn product(
                 give_up("cublasCreate or cublasSetStream failed");
                 return;
             };
-            cb::cublasGemmStridedBatchedEx(
-                h,
-                op(plan.trans_b),
-                op(plan.trans_a),
-                plan.m,
-                plan.n,
-                plan.k,
-                (&alpha as *const f32).cast(),
-                pb as *const core::ffi::c_void,
-                cb::cudaDataType::CUDA_R_32F,
-                plan.b.ld,
-                plan.b.batch_stride,
-                pa as *const core::ffi::c_void,
-                cb::cudaDataType::CUDA_R_32F,
-                plan.a.ld,
-                plan.a.batch_stride,
-                (&beta as *const f32).cast(),
-                pc as *mut core::ffi::c_void,
-                cb::cudaDataType::CUDA_R_32F,
-                plan.c.ld,
-                plan.c.batch_stride,
-                plan.batch,
-                cb::cublasComputeType_t::CUBLAS_COMPUTE_32F_FAST_TF32,
-                cb::cublasGemmAlgo_t::CUBLAS_GEMM_DEFAULT_TENSOR_OP,
-            )
+            gemm(h, &plan, pa, pb, pc, 0.0)
         };
         if status != cb::cublasStatus_t::CUBLAS_STATUS_SUCCESS {
             give_up(&format!("cublasGemmStridedBatchedEx returned {status:?}"));
@@ -327,4 +336,57 @@ pub(crate) fn product(
     });
     PRODUCTS.fetch_add(1, Ordering::Relaxed);
     true
+}
+
+/// `c = a·b + beta·c` for the row-major operands of `plan` at device addresses `pa`, `pb`,
+/// `pc`: one `cublasGemmStridedBatchedEx` call (TF32 tensor cores, f32 accumulation) on the
+/// stream `h` is set to.
+///
+/// # Safety
+/// Runs on the device thread with the device's context current; the three addresses must hold
+/// the operands `plan` was made for, alive until the GPU has run the call.
+pub(crate) unsafe fn gemm(
+    h: cb::cublasHandle_t,
+    plan: &super::gemm_plan::Plan,
+    pa: u64,
+    pb: u64,
+    pc: u64,
+    beta: f32,
+) -> cb::cublasStatus_t {
+    let alpha = 1.0f32;
+    let op = |t: bool| {
+        if t {
+            cb::cublasOperation_t::CUBLAS_OP_T
+        } else {
+            cb::cublasOperation_t::CUBLAS_OP_N
+        }
+    };
+    // SAFETY: the caller's contract.
+    unsafe {
+        cb::cublasGemmStridedBatchedEx(
+            h,
+            op(plan.trans_b),
+            op(plan.trans_a),
+            plan.m,
+            plan.n,
+            plan.k,
+            (&alpha as *const f32).cast(),
+            pb as *const core::ffi::c_void,
+            cb::cudaDataType::CUDA_R_32F,
+            plan.b.ld,
+            plan.b.batch_stride,
+            pa as *const core::ffi::c_void,
+            cb::cudaDataType::CUDA_R_32F,
+            plan.a.ld,
+            plan.a.batch_stride,
+            (&beta as *const f32).cast(),
+            pc as *mut core::ffi::c_void,
+            cb::cudaDataType::CUDA_R_32F,
+            plan.c.ld,
+            plan.c.batch_stride,
+            plan.batch,
+            cb::cublasComputeType_t::CUBLAS_COMPUTE_32F_FAST_TF32,
+            cb::cublasGemmAlgo_t::CUBLAS_GEMM_DEFAULT_TENSOR_OP,
+        )
+    }
 }

@@ -24,10 +24,17 @@
 //! On every other backend — ndarray, the fusion backends, or operands whose batch dimensions
 //! differ (broadcast) — [`matmul`] is `Tensor::matmul`.
 //!
-//! Which kernel runs a product while TF32 is on is [`Kernel`]: Burn's own choice by default,
-//! one of cubek's named kernels, or fpmem's own [`Kernel::Tile`] (`tile_kernel.rs`), chosen for
-//! the whole process (`FPMEM_MATMUL`, [`set_kernel`]) or per call site ([`matmul_with`]; the
-//! GRU's per-step products take the tile with `FPMEM_GRU_TILE=on`).
+//! Which kernel runs a product while TF32 is on is [`Kernel`]: cuBLAS on CUDA and Burn's own
+//! choice elsewhere by default, one of cubek's named kernels, or fpmem's own [`Kernel::Tile`]
+//! (`tile_kernel.rs`), chosen for the whole process (`FPMEM_MATMUL`, [`set_kernel`]) or per call
+//! site ([`matmul_with`]; the GRU's per-step products take the tile with `FPMEM_GRU_TILE=on`).
+//!
+//! Decision (2026-12-23): [`Kernel::Cublas`] is the default. On an H100, in one call, every
+//! method's learning step was faster with it than with Burn's product: FB-GRU L = 32 and
+//! L = 64, TD3-GRU L = 32 by 1.7–2.4× (with the one-task GRU recurrence it allows,
+//! `crate::memory::gru_fused::set_raw`), FB-stack 9.61 → 7.49–7.88 ms (BENCHMARKS.md). Where it
+//! cannot run (another backend, `libcublas` or `libcupti` not loadable) the default is
+//! [`Kernel::Burn`]; `FPMEM_MATMUL=burn` selects that on CUDA too.
 //!
 //! Decision: TF32 stays the default (speed; §14 of `algorithms.md` counts on tensor cores) and
 //! `fpmem selftest` switches it off for the conformance checks, which compare functions, not
@@ -52,9 +59,9 @@ use burn::tensor::backend::Backend;
 use crate::cube::Switch;
 
 #[cfg(feature = "cuda")]
-mod cublas;
+pub(crate) mod cublas;
 #[cfg_attr(not(feature = "cuda"), allow(dead_code))]
-mod gemm_plan;
+pub(crate) mod gemm_plan;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod tile_kernel;
 
@@ -72,8 +79,8 @@ pub fn tf32() -> bool {
 }
 
 /// The cubek kernel that [`matmul`] launches on a raw CubeCL backend while [`tf32`] is on
-/// (with TF32 off it is always [`Kernel::Unit`]). [`Kernel::Burn`] — the default — leaves the
-/// product to `Tensor::matmul` (without autotuning: cubek's `Strategy::Auto`, the simple cyclic
+/// (with TF32 off it is always [`Kernel::Unit`]). [`Kernel::Cublas`] is the default (cuBLAS on
+/// CUDA, [`Kernel::Burn`] elsewhere). [`Kernel::Burn`] leaves the product to `Tensor::matmul` (without autotuning: cubek's `Strategy::Auto`, the simple cyclic
 /// tensor-core kernel). The others exist to measure cubek's alternatives on a GPU
 /// (`fpmem bench ops`); a kernel cubek refuses for a shape falls back to `Tensor::matmul`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -146,7 +153,8 @@ impl Kernel {
 static KERNEL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(u8::MAX);
 
 /// Selects the kernel of [`matmul`] for the whole process (default: `FPMEM_MATMUL` from the
-/// environment, else [`Kernel::Burn`]).
+/// environment, else [`Kernel::Cublas`], which on every backend but CUDA — and on CUDA where
+/// `libcublas` or `libcupti` cannot be opened — is [`Kernel::Burn`]).
 pub fn set_kernel(kernel: Kernel) {
     let i = Kernel::ALL.iter().position(|k| *k == kernel).unwrap_or(0);
     KERNEL.store(i as u8, std::sync::atomic::Ordering::Relaxed);
@@ -159,11 +167,14 @@ pub fn kernel() -> Kernel {
         let k = std::env::var("FPMEM_MATMUL")
             .ok()
             .and_then(|v| Kernel::from_name(&v))
-            .unwrap_or(Kernel::Burn);
+            .unwrap_or(Kernel::Cublas);
         set_kernel(k);
         return k;
     }
-    Kernel::ALL.get(i as usize).copied().unwrap_or(Kernel::Burn)
+    Kernel::ALL
+        .get(i as usize)
+        .copied()
+        .unwrap_or(Kernel::Cublas)
 }
 
 /// Whether [`matmul`] on backend `B` hands its products to cuBLAS: [`Kernel::Cublas`] selected,
@@ -212,6 +223,13 @@ pub fn matmul_with<B: Backend, const D: usize>(
     a: Tensor<B, D>,
     b: Tensor<B, D>,
 ) -> Tensor<B, D> {
+    // cuBLAS where it can run (CUDA with its libraries), Burn's own product everywhere else.
+    let kernel =
+        if kernel == Kernel::Cublas && !(crate::cube::is_cuda_raw::<B>() && cublas_libraries()) {
+            Kernel::Burn
+        } else {
+            kernel
+        };
     let (da, db) = (a.dims(), b.dims());
     let own = !tf32() || kernel != Kernel::Burn;
     if own && available::<B>() && da[..D - 2] == db[..D - 2] && da[D - 1] == db[D - 2] {
@@ -375,13 +393,8 @@ mod imp {
     ) -> bool {
         #[cfg(feature = "cuda")]
         {
-            use cubecl::cuda::CudaRuntime;
-            use std::any::Any;
-            if let (Some(a), Some(b), Some(out)) = (
-                (a as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
-                (b as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
-                (out as &dyn Any).downcast_ref::<CubeTensor<CudaRuntime>>(),
-            ) {
+            use crate::cube::as_cuda;
+            if let (Some(a), Some(b), Some(out)) = (as_cuda(a), as_cuda(b), as_cuda(out)) {
                 return super::cublas::product(a, b, out);
             }
         }

@@ -795,11 +795,24 @@ pub fn check_fused_gru<B: AutodiffBackend>(
         let h0 = randn::<B, 3>([layers, n, h], device);
         let w = randn::<B, 3>([n, l, h], device);
         gru_fused::set_enabled(true);
+        let raw_before = gru_fused::raw_passes();
+        let graphs_before = gru_fused::raw_graphs();
+        // Twice: on CUDA the second pass may replay the first one's CUDA graph.
+        let first = gru_pass(&model, &x, &h0, &w)?;
         let fused = gru_pass(&model, &x, &h0, &w);
+        let raw_after = gru_fused::raw_passes();
+        let graphs_after = gru_fused::raw_graphs();
         gru_fused::set_enabled(false);
         let generic = gru_pass(&model, &x, &h0, &w);
         gru_fused::set_enabled(was);
         let ((y_f, s_f, g_f), (y_g, s_g, g_g)) = (fused?, generic?);
+        out.push(CheckReport::diff(
+            "fused_repeat/outputs",
+            name,
+            max_abs_diff(first.0, y_f.clone()),
+            tol,
+            "the fused pass run twice".to_string(),
+        ));
         out.push(CheckReport::diff(
             "fused_vs_generic/outputs",
             name,
@@ -837,6 +850,17 @@ pub fn check_fused_gru<B: AutodiffBackend>(
         );
         if missing > 0 {
             report.detail = format!("{missing} of {count} gradients missing");
+        }
+        let raw = (raw_after.0 - raw_before.0, raw_after.1 - raw_before.1);
+        let graphs = (
+            graphs_after.0 - graphs_before.0,
+            graphs_after.1 - graphs_before.1,
+        );
+        if raw != (0, 0) {
+            report.detail = format!(
+                "{}; one-task CUDA recurrence: {} forward, {} backward layer passes, CUDA graphs {} replayed, {} captured",
+                report.detail, raw.0, raw.1, graphs.0, graphs.1
+            );
         }
         out.push(report);
     }

@@ -76,6 +76,46 @@ pub fn persistent() -> bool {
     PERSISTENT.get()
 }
 
+static RAW: Switch = Switch::new("FPMEM_GRU_RAW");
+
+/// Turns the one-task recurrence on CUDA on or off for the whole process (`gru_raw.rs`: a
+/// layer's L per-step cuBLAS products and gate kernels queued as **one task** on CubeCL's
+/// device thread, straight to cuBLAS and the CUDA driver, instead of 2 · L launches through
+/// Burn and CubeCL). It runs only while the products are cuBLAS's
+/// ([`crate::matmul::Kernel::Cublas`], TF32 on) on `--backend cuda`, with f32 tensors; elsewhere
+/// the per-step path does. With `FPMEM_GRU_GRAPHS=on` (off by default: not yet run on a GPU)
+/// each pass is captured once into a CUDA graph and replayed when an identical pass (same
+/// buffers, shapes, stream) comes again, as every learning step's do. Default: **on** unless the environment
+/// has `FPMEM_GRU_RAW=off` (or `generic`). Without effect while [`enabled`] is off.
+pub fn set_raw(enabled: bool) {
+    RAW.set(enabled);
+}
+
+/// Whether the one-task CUDA recurrence is on (where it can run, see [`set_raw`]).
+pub fn raw() -> bool {
+    RAW.get()
+}
+
+/// How many of the one-task recurrence's layer passes replayed a cached CUDA graph and how many
+/// were captured into one, `(hits, misses)` (`(0, 0)` in builds without `cuda`, or with
+/// `FPMEM_GRU_GRAPHS=off`).
+pub fn raw_graphs() -> (usize, usize) {
+    #[cfg(feature = "cuda")]
+    return super::gru_raw::graph_counts();
+    #[cfg(not(feature = "cuda"))]
+    (0, 0)
+}
+
+/// How many layer passes this process has queued through the one-task CUDA recurrence, as
+/// `(forward, backward)` (`(0, 0)` in builds without `cuda`): what the self-test and benchmarks
+/// read to know which path ran.
+pub fn raw_passes() -> (usize, usize) {
+    #[cfg(feature = "cuda")]
+    return super::gru_raw::passes();
+    #[cfg(not(feature = "cuda"))]
+    (0, 0)
+}
+
 static TILE: Switch = Switch::new_off("FPMEM_GRU_TILE");
 
 /// Turns fpmem's own tile kernels for the per-step products on or off for the whole process:
@@ -395,6 +435,10 @@ mod imp {
             let [l, n, g3] = gi_view.dims();
             let h = g3 / 3;
             let device = gi_view.device();
+            #[cfg(feature = "cuda")]
+            if let Some(done) = raw_forward::<R>(&gi, &h0, &w_hh, &b_hh) {
+                return done;
+            }
             let w_hh: Tensor<Self, 2> = wrap(w_hh);
             let out: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, h], &device));
             let saved: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 4 * h], &device));
@@ -478,6 +522,11 @@ mod imp {
             let device = out_view.device();
             let client = out.client.clone();
             // The gate gradients of every step, `dgi` and `dgh`: `[L, N, 3H]`.
+            #[cfg(feature = "cuda")]
+            if let Some((dgi, dh0, dgh)) = raw_backward::<R>(&h0, &w_hh, &out, &saved, &dout) {
+                let (dw, db) = weight_grads::<Self>(wrap(h0), wrap(out), wrap(dgh));
+                return (dgi, dh0, prim(dw), prim(db));
+            }
             let dgi_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             let dgh_p: CubeTensor<R> = prim(Tensor::<Self, 3>::empty([l, n, 3 * h], &device));
             if let Some(plan) = persistent::plan::<R>(&client, n, h) {
@@ -590,6 +639,38 @@ mod imp {
             let (dw, db) = weight_grads::<Self>(wrap(h0), wrap(out), dgh_t);
             (dgi_p, prim(dh0), prim(dw), prim(db))
         }
+    }
+
+    /// `gru_raw::forward` when `R` is CUDA: `Some((out, saved))` if it queued the pass.
+    #[cfg(feature = "cuda")]
+    fn raw_forward<R: CubeRuntime>(
+        gi: &CubeTensor<R>,
+        h0: &CubeTensor<R>,
+        w_hh: &CubeTensor<R>,
+        b_hh: &CubeTensor<R>,
+    ) -> Option<(CubeTensor<R>, CubeTensor<R>)> {
+        use crate::cube::as_cuda as c;
+        use cubecl::cuda::CudaRuntime;
+        let (out, saved) = super::super::gru_raw::forward(c(gi)?, c(h0)?, c(w_hh)?, c(b_hh)?)?;
+        let back = |t| crate::cube::cast::<CubeTensor<CudaRuntime>, CubeTensor<R>>(t).ok();
+        Some((back(out)?, back(saved)?))
+    }
+
+    /// `gru_raw::backward` when `R` is CUDA: `Some((dgi, dh0, dgh))` if it queued the pass.
+    #[cfg(feature = "cuda")]
+    fn raw_backward<R: CubeRuntime>(
+        h0: &CubeTensor<R>,
+        w_hh: &CubeTensor<R>,
+        out: &CubeTensor<R>,
+        saved: &CubeTensor<R>,
+        dout: &CubeTensor<R>,
+    ) -> Option<(CubeTensor<R>, CubeTensor<R>, CubeTensor<R>)> {
+        use crate::cube::as_cuda as c;
+        use cubecl::cuda::CudaRuntime;
+        let (dgi, dh0, dgh) =
+            super::super::gru_raw::backward(c(h0)?, c(w_hh)?, c(out)?, c(saved)?, c(dout)?)?;
+        let back = |t| crate::cube::cast::<CubeTensor<CudaRuntime>, CubeTensor<R>>(t).ok();
+        Some((back(dgi)?, back(dh0)?, back(dgh)?))
     }
 
     /// One launch of `gru_tile_kernel::gru_tile_forward` (forward step `t`) with fragment element

@@ -39,6 +39,8 @@ pub mod gru_fused;
 mod gru_kernel;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_persistent;
+#[cfg(feature = "cuda")]
+mod gru_raw;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_tile_backward;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
