@@ -856,3 +856,26 @@ fn fused_gelu_glu_equal_generic_on_wgpu() {
     assert_all_passed(&reports);
     assert!(fpmem::memory::s4d_act::enabled());
 }
+
+/// The fused causal attention of the Transformer memory equals its tensor-op form on WGPU
+/// (Mesa's CPU Vulkan driver), outputs and `qkv` gradients, with pitched outputs: a short
+/// window, a transposed one longer than a cube's 32 units, the paper's `L = 64`, 4 heads × 8.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_attention_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    W::seed(&device, 13);
+    fpmem::set_pitched_outputs(true);
+    let reports = fpmem::memory::attention::check_fused::<W>(&device, 1e-5).unwrap();
+    assert_eq!(reports.len(), 6, "3 shapes × outputs, gradients");
+    assert_all_passed(&reports);
+    assert!(fpmem::memory::attention::enabled());
+    // The Transformer's own checks with the fused attention and LayerNorms in its sequence
+    // pass (steps attend after a cache: the tensor-op path): step ≡ sequence, gradients.
+    let only = ["transformer".to_string()];
+    let reports = conformance::run_all_with::<W>(&device, 1e-4, Some(&only), &mut |_| {}).unwrap();
+    assert!(!reports.is_empty());
+    assert_all_passed(&reports);
+}

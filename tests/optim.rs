@@ -129,8 +129,8 @@ fn fused_ln_tanh_equals_generic_on_wgpu() {
     }
     assert_eq!(
         reports.len(),
-        12,
-        "three shapes × outputs, gradients; the same with a Linear in front"
+        18,
+        "three shapes × (tanh(LN), LN, tanh(LN) after a Linear) × outputs, gradients"
     );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
 }

@@ -1,12 +1,14 @@
 //! `tanh(LayerNorm(x))`, the first layer's normalisation of [`super::nets::Pre`]
-//! (`algorithms.md` §3), as one fused operation on the raw CubeCL backends (see
+//! (`algorithms.md` §3), and the plain `LayerNorm(x)` ([`layer_norm`], the Transformer
+//! memory's six per block), each as one fused operation on the raw CubeCL backends (see
 //! `src/cube.rs`): one launch forward and three backward (the row kernel of
 //! `ln_tanh_kernel.rs`, then the two stages of the column sums for `dγ` and `dβ`, both at once
 //! over an `[R, 2W]` matrix, [`crate::rows::sum_rows`]) instead of Burn's ten forward
 //! (`layer_norm`'s mean, sub, mul, mean, add, sqrt, div, mul, add, then tanh) and about twice
 //! that backward. Elsewhere it is `tanh(LayerNorm(x))` through [`crate::rows::layer_norm`]
 //! (Burn's `LayerNorm` with two-stage row sums), the reference the kernels are compared against
-//! (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA).
+//! (`tests/optim.rs` on WGPU, `fpmem selftest --only fused-ln` on CUDA); [`layer_norm`]'s
+//! reference is Burn's `LayerNorm::forward` itself.
 //!
 //! Counted on WGPU (`scripts/launches.py`, CPU box, 2026-12-14, `--preset small`): an FB-GRU
 //! (L = 8) learning step launches 1,228 kernels with the generic path and 831 with these
@@ -77,12 +79,45 @@ pub fn linear_ln_tanh<B: Backend, const D: usize>(
     }
 }
 
+/// `norm(x)` for `x: [..., W]` (`W` = the norm's width), fused where available; elsewhere (and
+/// for a norm without `β`) Burn's `LayerNorm::forward`. The norm's ε must be [`EPSILON`], the
+/// default of Burn's `LayerNormConfig` (`LayerNorm` keeps its ε private): the kernels use it.
+pub fn layer_norm<B: Backend, const D: usize>(
+    norm: &LayerNorm<B>,
+    x: Tensor<B, D>,
+) -> Tensor<B, D> {
+    match fused(norm, x, None, false) {
+        Ok(y) => y,
+        Err(x) => norm.forward(x),
+    }
+}
+
 /// `tanh(norm(x + bias))` (`bias: [W]` on every row, or none), fused where available.
 fn biased_ln_tanh<B: Backend, const D: usize>(
     norm: &LayerNorm<B>,
     x: Tensor<B, D>,
     bias: Option<Tensor<B, 1>>,
 ) -> Tensor<B, D> {
+    match fused(norm, x, bias.clone(), true) {
+        Ok(y) => y,
+        Err(x) => {
+            let x = match bias {
+                Some(b) => crate::rows::add_bias(x, b),
+                None => x,
+            };
+            tanh(crate::rows::layer_norm(norm, EPSILON, x))
+        }
+    }
+}
+
+/// The fused `norm(x + bias)`, through `tanh` with `squash`, or `x` back where the kernels are
+/// off or missing (or the norm has no `β`).
+fn fused<B: Backend, const D: usize>(
+    norm: &LayerNorm<B>,
+    x: Tensor<B, D>,
+    bias: Option<Tensor<B, 1>>,
+    squash: bool,
+) -> Result<Tensor<B, D>, Tensor<B, D>> {
     if enabled()
         && available::<B>()
         && let Some(beta) = &norm.beta
@@ -90,19 +125,18 @@ fn biased_ln_tanh<B: Backend, const D: usize>(
         let dims = x.dims();
         let w = dims[D - 1];
         let rows = dims[..D - 1].iter().product::<usize>();
-        let x2 = x.clone().reshape([rows, w]);
         #[cfg(any(feature = "cuda", feature = "wgpu"))]
-        if let Ok(y) = imp::dispatch((x2, bias.clone(), norm.gamma.val(), beta.val())) {
-            return y.reshape(dims);
-        }
+        return match imp::dispatch(
+            (x.reshape([rows, w]), bias, norm.gamma.val(), beta.val()),
+            squash,
+        ) {
+            Ok(y) => Ok(y.reshape(dims)),
+            Err((x, ..)) => Err(x.reshape(dims)),
+        };
         #[cfg(not(any(feature = "cuda", feature = "wgpu")))]
-        let _ = (x2, beta);
+        let _ = (rows, w, beta, bias, squash);
     }
-    let x = match bias {
-        Some(b) => crate::rows::add_bias(x, b),
-        None => x,
-    };
-    tanh(crate::rows::layer_norm(norm, EPSILON, x))
+    Err(x)
 }
 
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
@@ -144,14 +178,18 @@ mod imp {
         Tensor<B, 1>,
     );
 
-    pub(super) fn dispatch<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
+    /// With `squash`, `tanh` after the norm.
+    pub(super) fn dispatch<B: Backend>(
+        inputs: Inputs<B>,
+        squash: bool,
+    ) -> Result<Tensor<B, 2>, Inputs<B>> {
         #[cfg(feature = "cuda")]
-        let inputs = match try_on::<B, CudaRaw>(inputs) {
+        let inputs = match try_on::<B, CudaRaw>(inputs, squash) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
         #[cfg(feature = "wgpu")]
-        let inputs = match try_on::<B, WgpuRaw>(inputs) {
+        let inputs = match try_on::<B, WgpuRaw>(inputs, squash) {
             Ok(y) => return Ok(y),
             Err(back) => back,
         };
@@ -159,9 +197,12 @@ mod imp {
     }
 
     /// The operation when `B` is `Raw` or `Autodiff<Raw>`.
-    fn try_on<B: Backend, Raw: Fused>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
+    fn try_on<B: Backend, Raw: Fused>(
+        inputs: Inputs<B>,
+        squash: bool,
+    ) -> Result<Tensor<B, 2>, Inputs<B>> {
         let inputs = match run_as::<_, Inputs<Raw>, _, Tensor<Raw, 2>>(inputs, |(x, q, g, b)| {
-            wrap(Raw::forward(prim(x), q.map(prim), prim(g), prim(b)).0)
+            wrap(Raw::forward(prim(x), q.map(prim), prim(g), prim(b), squash).0)
         }) {
             Ok(y) => return Ok(y),
             Err(back) => back,
@@ -170,7 +211,7 @@ mod imp {
             let (x, q, g, b) = (prim(x), q.map(prim), prim(g), prim(b));
             wrap(match q {
                 Some(q) => run_op(
-                    LnTanhBackward::<4>
+                    LnTanhBackward::<4> { squash }
                         .prepare::<NoCheckpointing>([
                             x.node.clone(),
                             q.node.clone(),
@@ -180,9 +221,10 @@ mod imp {
                         .compute_bound()
                         .stateful(),
                     (x.primitive, Some(q.primitive), g.primitive, b.primitive),
+                    squash,
                 ),
                 None => run_op(
-                    LnTanhBackward::<3>
+                    LnTanhBackward::<3> { squash }
                         .prepare::<NoCheckpointing>([
                             x.node.clone(),
                             g.node.clone(),
@@ -191,6 +233,7 @@ mod imp {
                         .compute_bound()
                         .stateful(),
                     (x.primitive, None, g.primitive, b.primitive),
+                    squash,
                 ),
             })
         })
@@ -215,14 +258,15 @@ mod imp {
     );
 
     trait Fused: Backend {
-        /// → (`y`, `mean`, `rstd`).
+        /// → (`y`, `mean`, `rstd`); `tanh` after the norm with `squash`.
         fn forward(
             x: FloatTensor<Self>,
             bias: Option<FloatTensor<Self>>,
             gamma: FloatTensor<Self>,
             beta: FloatTensor<Self>,
+            squash: bool,
         ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-        fn backward(state: State<Self>, dy: FloatTensor<Self>) -> Grads<Self>;
+        fn backward(state: State<Self>, dy: FloatTensor<Self>, squash: bool) -> Grads<Self>;
     }
 
     impl<R: CubeRuntime, F: FloatElement, I: IntElement, BT: BoolElement> Fused
@@ -233,6 +277,7 @@ mod imp {
             bias: Option<CubeTensor<R>>,
             gamma: CubeTensor<R>,
             beta: CubeTensor<R>,
+            squash: bool,
         ) -> (CubeTensor<R>, CubeTensor<R>, CubeTensor<R>) {
             let xv: Tensor<Self, 2> = wrap(x.clone());
             let [rows, w] = xv.dims();
@@ -261,6 +306,7 @@ mod imp {
                 EPSILON as f32,
                 units,
                 biased,
+                squash,
             );
             (y, mean, rstd)
         }
@@ -268,6 +314,7 @@ mod imp {
         fn backward(
             (x, bias, gamma, y, mean, rstd): State<Self>,
             dy: CubeTensor<R>,
+            squash: bool,
         ) -> Grads<Self> {
             let xv: Tensor<Self, 2> = wrap(x.clone());
             let [rows, w] = xv.dims();
@@ -297,6 +344,7 @@ mod imp {
                 w,
                 units,
                 biased,
+                squash,
             );
             // [R, kW] → [kW] in two stages (`rows::sum_rows`), then dγ = the first W, dβ the
             // next, the bias gradient the last (with a bias).
@@ -308,9 +356,12 @@ mod imp {
         }
     }
 
-    /// The backward step; parents `x`, the bias (for `N = 4` only), `γ`, `β`.
+    /// The backward step; parents `x`, the bias (for `N = 4` only), `γ`, `β`; `tanh` after the
+    /// norm with `squash`.
     #[derive(Debug)]
-    struct LnTanhBackward<const N: usize>;
+    struct LnTanhBackward<const N: usize> {
+        squash: bool,
+    }
 
     impl<B: Fused, const N: usize> Backward<B, N> for LnTanhBackward<N> {
         type State = State<B>;
@@ -322,7 +373,7 @@ mod imp {
             _checkpointer: &mut Checkpointer,
         ) {
             let dy = grads.consume::<B>(&ops.node);
-            let (dx, dg, db, dq) = B::backward(ops.state, dy);
+            let (dx, dg, db, dq) = B::backward(ops.state, dy, self.squash);
             // The state holds a bias exactly when the step has one as a parent (`N = 4`).
             let per_parent = [Some(dx), dq, Some(dg), Some(db)].into_iter().flatten();
             for (node, grad) in ops.parents.into_iter().zip(per_parent) {
@@ -343,20 +394,22 @@ mod imp {
             FloatTensor<B>,
             FloatTensor<B>,
         ),
+        squash: bool,
     ) -> FloatTensor<Autodiff<B>> {
         match kind {
             OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) = B::forward(x.clone(), bias.clone(), gamma.clone(), beta);
+                let (y, mean, rstd) =
+                    B::forward(x.clone(), bias.clone(), gamma.clone(), beta, squash);
                 prep.finish((x, bias, gamma, y.clone(), mean, rstd), y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::forward(x, bias, gamma, beta).0),
+            OpsKind::UnTracked(prep) => prep.finish(B::forward(x, bias, gamma, beta, squash).0),
         }
     }
 }
 
-/// The fused operation against the generic one on backend `B` (part of `fpmem selftest`, name
-/// `fused-ln`): outputs and the gradients of `x`, `γ`, `β` (each ÷ max(1, max |reference|)) for
-/// a `[3, 5, 7]` input (row-padded on CUDA; narrower than a cube), a `[40, 64]` one and a
+/// The fused operations against the generic ones on backend `B` (part of `fpmem selftest`, name
+/// `fused-ln`): outputs and the gradients of `x`, `γ`, `β` (each ÷ max(1, max |reference|)) of
+/// [`ln_tanh`] and of [`layer_norm`] for a `[3, 5, 7]` input (row-padded on CUDA; narrower than a cube), a `[40, 64]` one and a
 /// `[2, 3, 300]` one (a cube of 128 units, some with three columns and some with two), then
 /// each with a `Linear(6 → W)` in front whose bias the kernels fold in ([`linear_ln_tanh`]:
 /// outputs and the gradients of `x`, `W`, `b`, `γ`, `β`). Empty when `B` has no fused kernels.
@@ -389,45 +442,58 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         let n: usize = dims.iter().product();
         let x = Tensor::<B, 1>::random([n], Distribution::Normal(0.5, 2.0), device);
         let dy = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device);
-        let run = |fused: bool| {
-            set_enabled(fused);
-            let xr = x.clone().inner();
-            let xi = Tensor::<B, 1>::from_inner(xr).require_grad();
-            let x3: Tensor<B, 3> = if dims.len() == 3 {
-                xi.clone().reshape([dims[0], dims[1], dims[2]])
-            } else {
-                xi.clone().reshape([1, dims[0], dims[1]])
+        for squash in [true, false] {
+            let run = |fused: bool| {
+                set_enabled(fused);
+                let xr = x.clone().inner();
+                let xi = Tensor::<B, 1>::from_inner(xr).require_grad();
+                let x3: Tensor<B, 3> = if dims.len() == 3 {
+                    xi.clone().reshape([dims[0], dims[1], dims[2]])
+                } else {
+                    xi.clone().reshape([1, dims[0], dims[1]])
+                };
+                let y = if squash {
+                    ln_tanh(&norm, x3)
+                } else {
+                    layer_norm(&norm, x3)
+                };
+                let loss = (y.clone().reshape([n]) * dy.clone()).sum();
+                let g = loss.backward();
+                let gx = xi.grad(&g).map(|t| t.reshape([n]));
+                let gg = norm.gamma.val().grad(&g);
+                let gb = norm.beta.as_ref().and_then(|b| b.val().grad(&g));
+                (y.inner().reshape([n]), [gx, gg, gb])
             };
-            let y = ln_tanh(&norm, x3);
-            let loss = (y.clone().reshape([n]) * dy.clone()).sum();
-            let g = loss.backward();
-            let gx = xi.grad(&g).map(|t| t.reshape([n]));
-            let gg = norm.gamma.val().grad(&g);
-            let gb = norm.beta.as_ref().and_then(|b| b.val().grad(&g));
-            (y.inner().reshape([n]), [gx, gg, gb])
-        };
-        let (y_f, g_f) = run(true);
-        let (y_g, g_g) = run(false);
-        set_enabled(was);
-        let name = format!("ln-tanh/{dims:?}");
-        out.push(CheckReport::diff(
-            "fused_vs_generic/outputs",
-            &name,
-            max_abs_diff(y_f, y_g),
-            tol,
-            "tanh(LayerNorm(x))".into(),
-        ));
-        let mut worst = 0.0f32;
-        for (a, b) in g_f.into_iter().zip(g_g) {
-            worst = worst.max(grad_rel_diff(a, b));
+            let (y_f, g_f) = run(true);
+            let (y_g, g_g) = run(false);
+            set_enabled(was);
+            let (name, what) = if squash {
+                (format!("ln-tanh/{dims:?}"), "tanh(LayerNorm(x))")
+            } else {
+                (
+                    format!("ln/{dims:?}"),
+                    "LayerNorm(x) (Burn's forward as reference)",
+                )
+            };
+            out.push(CheckReport::diff(
+                "fused_vs_generic/outputs",
+                &name,
+                max_abs_diff(y_f, y_g),
+                tol,
+                what.into(),
+            ));
+            let mut worst = 0.0f32;
+            for (a, b) in g_f.into_iter().zip(g_g) {
+                worst = worst.max(grad_rel_diff(a, b));
+            }
+            out.push(CheckReport::diff(
+                "fused_vs_generic/gradients",
+                &name,
+                worst,
+                tol,
+                "x, γ, β, each ÷ max(1, max |grad|)".into(),
+            ));
         }
-        out.push(CheckReport::diff(
-            "fused_vs_generic/gradients",
-            &name,
-            worst,
-            tol,
-            "x, γ, β, each ÷ max(1, max |grad|)".into(),
-        ));
 
         // The same with a Linear(6 → W) in front, its bias folded into the kernels
         // (`linear_ln_tanh`) against `ln_tanh(rows::linear(layer, x))`.

@@ -1,5 +1,6 @@
-//! CubeCL kernels of [`super::ln_tanh`]: `y = tanh(LayerNorm(x))` over the last axis, **one cube
-//! per row** (rows `R`, width `W`; every index through the tensor's strides).
+//! CubeCL kernels of [`super::ln_tanh`]: `y = tanh(LayerNorm(x))`, or with `squash = false`
+//! (comptime) the plain `y = LayerNorm(x)`, over the last axis, **one cube per row** (rows `R`,
+//! width `W`; every index through the tensor's strides).
 //!
 //! A cube of `units` units (a power of two, see [`units_for`]) takes row `r`, its units read
 //! the columns `u, u + units, …` (consecutive units, consecutive addresses: coalesced), and the
@@ -66,7 +67,8 @@ fn input<F: Float>(
 }
 
 /// Forward: per row `μ = mean(x)`, `σ² = mean((x − μ)²)` (two passes, as Burn's
-/// `layer_norm`), `ρ = 1 / √(σ² + ε)`, `y = tanh((x − μ) ρ γ + β)`; saves `μ`, `ρ`.
+/// `layer_norm`), `ρ = 1 / √(σ² + ε)`, `y = tanh((x − μ) ρ γ + β)` (`squash`) or
+/// `y = (x − μ) ρ γ + β`; saves `μ`, `ρ`.
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]
 pub fn ln_tanh_forward<F: Float>(
@@ -82,6 +84,7 @@ pub fn ln_tanh_forward<F: Float>(
     eps: f32,
     #[comptime] units: usize,
     #[comptime] biased: bool,
+    #[comptime] squash: bool,
 ) {
     let mut buf = SharedMemory::<F>::new(units);
     let u = UNIT_POS as usize;
@@ -111,7 +114,11 @@ pub fn ln_tanh_forward<F: Float>(
         while j < width {
             let a = (input::<F>(x, bias, xr + j * xc, j * qc, biased) - mu) * rho * gamma[j * gc]
                 + beta[j * bc];
-            y[yr + j * yc] = F::tanh(a);
+            if squash {
+                y[yr + j * yc] = F::tanh(a);
+            } else {
+                y[yr + j * yc] = a;
+            }
             j += units;
         }
         if u == 0 {
@@ -122,7 +129,8 @@ pub fn ln_tanh_forward<F: Float>(
     }
 }
 
-/// Backward: with `u = dy (1 − y²)` (the gradient at the LayerNorm output), `x̂ = (x − μ) ρ`,
+/// Backward: with `u = dy (1 − y²)` (the gradient at the LayerNorm output; `u = dy` without
+/// `squash`, when `y` is not read), `x̂ = (x − μ) ρ`,
 /// `g = u γ`: `dx = ρ (g − mean(g) − x̂ mean(g x̂))`; writes `parts[r, 0, ·] = u x̂` and
 /// `parts[r, 1, ·] = u`, whose sums over the rows are `dγ` and `dβ`, and with `biased`
 /// `parts[r, 2, ·] = dx` (its row sum is the bias gradient).
@@ -142,6 +150,7 @@ pub fn ln_tanh_backward<F: Float>(
     width: usize,
     #[comptime] units: usize,
     #[comptime] biased: bool,
+    #[comptime] squash: bool,
 ) {
     let mut buf = SharedMemory::<F>::new(units);
     let u = UNIT_POS as usize;
@@ -159,8 +168,11 @@ pub fn ln_tanh_backward<F: Float>(
         let mut sgx = F::new(0.0);
         let mut j = u;
         while j < width {
-            let yv = y[yr + j * y.stride(1)];
-            let uu = dy[dyr + j * dy.stride(1)] * (one - yv * yv);
+            let mut uu = dy[dyr + j * dy.stride(1)];
+            if squash {
+                let yv = y[yr + j * y.stride(1)];
+                uu *= one - yv * yv;
+            }
             let xh = (input::<F>(x, bias, xr + j * x.stride(1), j * qc, biased) - mu) * rho;
             let g = uu * gamma[j * gc];
             sg += g;

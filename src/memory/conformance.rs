@@ -912,8 +912,8 @@ type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
 /// [`crate::fp::ln_tanh`], of [`crate::fp::relu`] and of [`crate::fp::fb_loss`]),
 /// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]), `fused-s4d`
 /// (the S4D convolution kernel, [`crate::memory::s4d_fused`]), `fused-gelu-glu` (the S4D
-/// layer's activations, [`crate::memory::s4d_act`]),
-/// `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
+/// layer's activations, [`crate::memory::s4d_act`]), `fused-attention` (the Transformer's
+/// causal attention, [`crate::memory::attention`]), `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
         "fused-gru",
@@ -924,6 +924,7 @@ pub fn check_names() -> Vec<String> {
         "fused-update",
         "fused-s4d",
         "fused-gelu-glu",
+        "fused-attention",
         "precise-matmul",
     ]
     .into_iter()
@@ -967,7 +968,7 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    let checks: [NamedCheck<B::Device>; 9] = [
+    let checks: [NamedCheck<B::Device>; 10] = [
         ("fused-gru", check_fused_gru::<B>),
         ("fused-optim", crate::optim::check_fused::<B>),
         ("fused-relu", crate::fp::relu::check_fused::<B>),
@@ -979,6 +980,10 @@ pub fn run_all_with<B: AutodiffBackend>(
         ),
         ("fused-s4d", crate::memory::s4d_fused::check_fused::<B>),
         ("fused-gelu-glu", crate::memory::s4d_act::check_fused::<B>),
+        (
+            "fused-attention",
+            crate::memory::attention::check_fused::<B>,
+        ),
         ("precise-matmul", crate::matmul::check_precise::<B>),
     ];
     for (name, check) in checks {

@@ -31,6 +31,9 @@
 //! dropout rates to 0 when stepwise outputs must equal sequence outputs under autodiff.
 
 pub mod any;
+pub mod attention;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod attention_kernel;
 pub mod conformance;
 pub mod frame_stack;
 pub mod gru;

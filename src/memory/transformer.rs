@@ -24,17 +24,22 @@
 //! refreshed by [`MemoryModel::update_buffers`] instead of inside every training forward.
 //! Every linear layer runs through [`crate::rows::linear`] (one product over the flattened
 //! `N·L` rows; Burn's `Linear::forward` on `[N, L, ·]` differentiates its weight as `N`
-//! products summed afterwards).
+//! products summed afterwards). A window's causal attention is [`attention::causal`] (one fused
+//! launch each way on the CubeCL backends) and every LayerNorm [`layer_norm`] (fused likewise);
+//! the LayerNorms therefore keep Burn's default ε = 1e-5 ([`crate::fp::ln_tanh::EPSILON`]),
+//! which the kernels use. An FB-Transformer learning step (`--preset small`, L = 8) launches
+//! 1,123 kernels with both against 2,273 without (WGPU count, `scripts/launches.py`).
 
 use super::{
-    MemoryKind, MemoryModel, MemoryState, NamedShape, check_sequence, check_step, ensure, flatten,
+    MemoryKind, MemoryModel, MemoryState, NamedShape, attention, check_sequence, check_step,
+    ensure, flatten,
 };
-use crate::matmul::matmul;
+use crate::fp::ln_tanh::layer_norm;
 use crate::{Error, Result};
 use burn::config::Config;
 use burn::module::{Module, Param, ParamId};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{leaky_relu, softmax};
+use burn::tensor::activation::leaky_relu;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Int, Tensor};
 
@@ -297,40 +302,27 @@ type Kv<B> = (Tensor<B, 4>, Tensor<B, 4>);
 impl<B: Backend> AttentionLayer<B> {
     /// `x: [N, L, d]` with cached keys/values of `C` earlier tokens → (`[N, L, d]`, keys and
     /// values of all `C + L` tokens). Query `i` attends to the cache and to new tokens `0..=i`.
+    /// Without a cache (every training window) the attention is [`attention::causal`], fused
+    /// on the raw CubeCL backends; after one, [`attention::attend`].
     fn forward(&self, x: Tensor<B, 3>, cache: Option<Kv<B>>) -> (Tensor<B, 3>, Kv<B>) {
         let [n, l, _] = x.dims();
         let (h, dh) = (self.n_heads, self.d_head);
-        let qkv = self.qkv.forward(x).reshape([n, l, 3, h, dh]);
-        let part = |i: usize| {
-            qkv.clone()
-                .narrow(2, i, 1)
-                .reshape([n, l, h, dh])
-                .swap_dims(1, 2) // [N, h, L, dh]
+        let qkv = self.qkv.forward(x);
+        let [q, k_new, v_new] = attention::split_heads(qkv.clone(), h, dh);
+        let (o, kv) = match cache {
+            Some((kc, vc)) => {
+                let k = Tensor::cat(vec![kc, k_new], 2);
+                let v = Tensor::cat(vec![vc, v_new], 2);
+                (attention::attend(q, k.clone(), v.clone()), (k, v))
+            }
+            None => (attention::causal(qkv, h, dh), (k_new, v_new)),
         };
-        let (q, k_new, v_new) = (part(0), part(1), part(2));
-        let (k, v) = match cache {
-            Some((kc, vc)) => (
-                Tensor::cat(vec![kc, k_new], 2),
-                Tensor::cat(vec![vc, v_new], 2),
-            ),
-            None => (k_new, v_new),
-        };
-        let total = k.dims()[2];
-        let cached = total - l;
-        let mut scores = matmul(q, k.clone().swap_dims(2, 3)).mul_scalar(1.0 / (dh as f64).sqrt()); // [N, h, L, C + L]
-        if l > 1 {
-            // Key j is hidden from query i when j > C + i.
-            let device = k.device();
-            let keys = Tensor::<B, 1, Int>::arange(0..total as i64, &device).reshape([1, total]);
-            let queries =
-                Tensor::<B, 1, Int>::arange(cached as i64..total as i64, &device).reshape([l, 1]);
-            let hidden = (keys - queries).greater_elem(0).float();
-            scores = scores + hidden.mul_scalar(-1.0e9).reshape([1, 1, l, total]);
-        }
-        let attn = softmax(scores, 3);
-        let o = matmul(attn, v.clone()) * self.head_scale.val().reshape([1, h, 1, 1]);
-        let o = o.swap_dims(1, 2).reshape([n, l, h * dh]);
-        (self.out.forward(o), (k, v))
+        let o = (o.reshape([n, l, h, dh]) * self.head_scale.val().reshape([1, 1, h, 1])).reshape([
+            n,
+            l,
+            h * dh,
+        ]);
+        (self.out.forward(o), kv)
     }
 }
 
@@ -357,12 +349,12 @@ pub struct TransformerBlock<B: Backend> {
 
 impl<B: Backend> TransformerBlock<B> {
     fn forward(&self, x: Tensor<B, 3>, cache: Option<Kv<B>>) -> (Tensor<B, 3>, Kv<B>) {
-        let (a, kv) = self.attn.forward(self.norm1.forward(x.clone()), cache);
-        let x = x + self.norm2.forward(a);
-        let f = self.norm4.forward(leaky_relu(
-            self.ff1.forward(self.norm3.forward(x.clone())),
-            0.01,
-        ));
+        let (a, kv) = self.attn.forward(layer_norm(&self.norm1, x.clone()), cache);
+        let x = x + layer_norm(&self.norm2, a);
+        let f = layer_norm(
+            &self.norm4,
+            leaky_relu(self.ff1.forward(layer_norm(&self.norm3, x.clone())), 0.01),
+        );
         let x = x.clone() + self.dropout_ff.forward(self.ff2.forward(f));
         (x, kv)
     }
@@ -546,7 +538,7 @@ impl<B: Backend> TransformerMemory<B> {
             h = out;
             caches.push(kv);
         }
-        let y = self.norm.forward(h);
+        let y = layer_norm(&self.norm, h);
         (
             y,
             TransformerState {
