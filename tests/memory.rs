@@ -879,3 +879,21 @@ fn fused_attention_equals_generic_on_wgpu() {
     assert!(!reports.is_empty());
     assert_all_passed(&reports);
 }
+
+/// The σ-reparameterised weight's kernels (`memory::sigma_scale`) ≡ the tensor-op form on WGPU,
+/// with rows padded as on CUDA: `Ŵ` and the gradients of `W` and `γ` for the paper
+/// Transformer's four weight shapes, a transposed view and a `[5, 3]` one; the check fails any
+/// shape where the kernels did not run.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_sigma_equals_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    W::seed(&device, 17);
+    fpmem::set_pitched_outputs(true);
+    let reports = fpmem::memory::sigma_scale::check_fused::<W>(&device, 1e-5).unwrap();
+    assert_eq!(reports.len(), 10, "5 shapes × outputs, gradients");
+    assert_all_passed(&reports);
+    assert!(fpmem::memory::sigma_scale::enabled());
+}

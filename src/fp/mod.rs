@@ -26,7 +26,7 @@ pub mod fused_check;
 pub mod hilp;
 pub mod ln_tanh;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
-mod ln_tanh_kernel;
+pub(crate) mod ln_tanh_kernel;
 pub mod losses;
 pub mod nets;
 pub mod polyak;

@@ -913,7 +913,8 @@ type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
 /// `fused-update` (a whole FB-GRU learning step, [`crate::fp::fused_check`]), `fused-s4d`
 /// (the S4D convolution kernel, [`crate::memory::s4d_fused`]), `fused-gelu-glu` (the S4D
 /// layer's activations, [`crate::memory::s4d_act`]), `fused-attention` (the Transformer's
-/// causal attention, [`crate::memory::attention`]), `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
+/// causal attention, [`crate::memory::attention`]), `fused-sigma` (its σ-reparameterised
+/// weights, [`crate::memory::sigma_scale`]), `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
         "fused-gru",
@@ -925,6 +926,7 @@ pub fn check_names() -> Vec<String> {
         "fused-s4d",
         "fused-gelu-glu",
         "fused-attention",
+        "fused-sigma",
         "precise-matmul",
     ]
     .into_iter()
@@ -968,7 +970,7 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    let checks: [NamedCheck<B::Device>; 10] = [
+    let checks: [NamedCheck<B::Device>; 11] = [
         ("fused-gru", check_fused_gru::<B>),
         ("fused-optim", crate::optim::check_fused::<B>),
         ("fused-relu", crate::fp::relu::check_fused::<B>),
@@ -984,6 +986,7 @@ pub fn run_all_with<B: AutodiffBackend>(
             "fused-attention",
             crate::memory::attention::check_fused::<B>,
         ),
+        ("fused-sigma", crate::memory::sigma_scale::check_fused::<B>),
         ("precise-matmul", crate::matmul::check_precise::<B>),
     ];
     for (name, check) in checks {

@@ -56,6 +56,9 @@ mod s4d_act_kernel;
 pub mod s4d_fused;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod s4d_kernel;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod sigma_kernel;
+pub mod sigma_scale;
 pub mod transformer;
 
 pub use any::{AnyMemory, AnyState, MemoryConfig};

@@ -28,7 +28,9 @@
 //! launch each way on the CubeCL backends) and every LayerNorm [`layer_norm`] (fused likewise);
 //! the LayerNorms therefore keep Burn's default ε = 1e-5 ([`crate::fp::ln_tanh::EPSILON`]),
 //! which the kernels use. An FB-Transformer learning step (`--preset small`, L = 8) launches
-//! 1,123 kernels with both against 2,273 without (WGPU count, `scripts/launches.py`).
+//! 1,123 kernels with both against 2,273 without (WGPU count, `scripts/launches.py`). The
+//! σ-reparameterised weight `γ W / σ̂` is [`super::sigma_scale::sigma_scaled`] (one launch each
+//! way there too).
 
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, attention, check_sequence, check_step,
@@ -220,16 +222,23 @@ impl<B: Backend> SigmaLinear<B> {
 
     /// `σ̂ = uᵀ W v`, `[1]` (differentiable in `W`).
     pub fn sigma(&self) -> Tensor<B, 1> {
-        let [d_in, _] = self.weight.shape().dims();
-        let v = self.v.val().reshape([1, d_in]);
-        (v.matmul(self.weight.val()).reshape([-1]) * self.u.val()).sum()
+        super::sigma_scale::sigma(self.weight.val(), self.u.val(), self.v.val())
+    }
+
+    /// `Ŵ = γ W / σ̂`, `[d_in, d_out]` ([`super::sigma_scale::sigma_scaled`]: one launch each
+    /// way on the CubeCL backends).
+    pub fn scaled_weight(&self) -> Tensor<B, 2> {
+        super::sigma_scale::sigma_scaled(
+            self.weight.val(),
+            self.u.val(),
+            self.v.val(),
+            self.gamma.val(),
+        )
     }
 
     /// `x: [..., d_in] → [..., d_out]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        let scale = (self.gamma.val() / self.sigma()).reshape([1, 1]);
-        let w_hat = self.weight.val() * scale;
-        crate::rows::linear_with(x, w_hat, self.bias.as_ref().map(|b| b.val()))
+        crate::rows::linear_with(x, self.scaled_weight(), self.bias.as_ref().map(|b| b.val()))
     }
 
     /// The same layer with `u, v` advanced by one power-iteration step on the current `W`.
