@@ -13,6 +13,10 @@ use cubecl::prelude::*;
 /// The units of the one cube (a power of two).
 pub const UNITS: usize = 256;
 
+/// The largest weight (`d_in · d_out` entries) the one cube takes: 4,096 entries per unit,
+/// tens of µs. Larger weights keep the tensor operations, which spread over the device.
+pub const MAX_ENTRIES: usize = 1 << 20;
+
 /// Forward: `σ̂ = Σ_ij v_i W_ij u_j`, `Ŵ = (γ / σ̂) W`; saves `σ̂`.
 #[cube(launch)]
 #[allow(clippy::too_many_arguments)]

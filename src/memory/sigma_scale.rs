@@ -4,7 +4,8 @@
 //! CubeCL backends it is one launch forward and one backward (`sigma_kernel.rs`: the weights
 //! are small, one cube does it); Burn's tensor operations take five forward (the product
 //! `vᵀ W`, the product with `u`, the sum, the division, the scaling) and about sixteen
-//! backward, for each of a block's four layers in every pass. Elsewhere it is
+//! backward, for each of a block's four layers in every pass. Elsewhere (and for weights of
+//! more than 2²⁰ entries, too many for one cube) it is
 //! [`sigma_scaled_generic`], the reference the kernels are compared against
 //! ([`check_fused`]: `tests/memory.rs` on WGPU, `fpmem selftest --only fused-sigma` on CUDA).
 //! On by default; `FPMEM_FUSED_SIGMA=generic` switches it off.
@@ -87,6 +88,7 @@ fn fused<B: Backend>(inputs: Inputs<B>) -> Result<Tensor<B, 2>, Inputs<B>> {
             && crate::cube::is_raw_cube::<B>()
             && d_in > 0
             && d_out > 0
+            && d_in * d_out <= super::sigma_kernel::MAX_ENTRIES
             && inputs.1.dims() == [d_out]
             && inputs.2.dims() == [d_in]
             && inputs.3.dims() == [1]
