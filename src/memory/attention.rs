@@ -50,6 +50,22 @@ pub fn enabled() -> bool {
     SWITCH.get()
 }
 
+/// Part `part` (0: `q`, 1: `k`, 2: `v`) of `qkv: [N, L, 3·H·d_head]` (columns
+/// `(q|k|v, head, dim)`) as `[N, H, L, d_head]`.
+pub fn head_part<B: Backend>(
+    qkv: &Tensor<B, 3>,
+    part: usize,
+    heads: usize,
+    d_head: usize,
+) -> Tensor<B, 4> {
+    let [n, l, _] = qkv.dims();
+    qkv.clone()
+        .reshape([n, l, 3, heads, d_head])
+        .narrow(2, part, 1)
+        .reshape([n, l, heads, d_head])
+        .swap_dims(1, 2)
+}
+
 /// `q, k, v` of `qkv: [N, L, 3·H·d_head]` (columns `(q|k|v, head, dim)`), each
 /// `[N, H, L, d_head]`.
 pub fn split_heads<B: Backend>(
@@ -57,15 +73,7 @@ pub fn split_heads<B: Backend>(
     heads: usize,
     d_head: usize,
 ) -> [Tensor<B, 4>; 3] {
-    let [n, l, _] = qkv.dims();
-    let qkv = qkv.reshape([n, l, 3, heads, d_head]);
-    let part = |i: usize| {
-        qkv.clone()
-            .narrow(2, i, 1)
-            .reshape([n, l, heads, d_head])
-            .swap_dims(1, 2)
-    };
-    [part(0), part(1), part(2)]
+    [0, 1, 2].map(|part| head_part(&qkv, part, heads, d_head))
 }
 
 /// Attention of `q: [N, H, L, d_head]` over `C + L` keys and values `k, v: [N, H, C + L,
@@ -96,12 +104,7 @@ pub fn attend<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> 
 /// # Panics
 /// If `qkv`'s last dimension is not `3·heads·d_head`.
 pub fn causal<B: Backend>(qkv: Tensor<B, 3>, heads: usize, d_head: usize) -> Tensor<B, 3> {
-    assert_eq!(
-        qkv.dims()[2],
-        3 * heads * d_head,
-        "causal attention: qkv has {} columns, want 3·{heads}·{d_head}",
-        qkv.dims()[2]
-    );
+    check_width(&qkv, heads, d_head);
     match fused(qkv, heads, d_head) {
         Ok(o) => o,
         Err(qkv) => {
@@ -109,6 +112,36 @@ pub fn causal<B: Backend>(qkv: Tensor<B, 3>, heads: usize, d_head: usize) -> Ten
             attend(q, k, v)
         }
     }
+}
+
+/// [`causal`] and the window's keys and values `[k, v]`, each `[N, H, L, d_head]` (what a KV
+/// cache keeps): split once, whichever path runs.
+///
+/// # Panics
+/// If `qkv`'s last dimension is not `3·heads·d_head`.
+pub fn causal_with_kv<B: Backend>(
+    qkv: Tensor<B, 3>,
+    heads: usize,
+    d_head: usize,
+) -> (Tensor<B, 3>, [Tensor<B, 4>; 2]) {
+    check_width(&qkv, heads, d_head);
+    match fused(qkv.clone(), heads, d_head) {
+        Ok(o) => (o, [1, 2].map(|part| head_part(&qkv, part, heads, d_head))),
+        Err(qkv) => {
+            let [q, k, v] = split_heads(qkv, heads, d_head);
+            (attend(q, k.clone(), v.clone()), [k, v])
+        }
+    }
+}
+
+/// Panics unless `qkv` has `3·heads·d_head` columns.
+fn check_width<B: Backend>(qkv: &Tensor<B, 3>, heads: usize, d_head: usize) {
+    assert_eq!(
+        qkv.dims()[2],
+        3 * heads * d_head,
+        "causal attention: qkv has {} columns, want 3·{heads}·{d_head}",
+        qkv.dims()[2]
+    );
 }
 
 /// The fused form, or `qkv` back.
@@ -161,6 +194,13 @@ mod imp {
     struct Heads {
         heads: usize,
         d_head: usize,
+    }
+
+    impl Heads {
+        /// The score scale `1/√d_head`.
+        fn scale(self) -> f32 {
+            (1.0 / (self.d_head as f64).sqrt()) as f32
+        }
     }
 
     pub(super) fn dispatch<B: Backend>(
@@ -252,7 +292,7 @@ mod imp {
                 lse.clone().into_tensor_arg(),
                 n * heads,
                 heads,
-                (1.0 / (d_head as f64).sqrt()) as f32,
+                hd.scale(),
                 l,
                 d_head,
                 l * d_head,
@@ -277,7 +317,7 @@ mod imp {
                 dqkv.clone().into_tensor_arg(),
                 n * heads,
                 heads,
-                (1.0 / (d_head as f64).sqrt()) as f32,
+                hd.scale(),
                 l,
                 d_head,
                 l * d_head,
@@ -371,13 +411,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         set_enabled(true);
         let probe = Tensor::<B, 1>::from_inner(x0.clone()).reshape([n, l, w]);
         if fused(probe, heads, dh).is_err() {
-            out.push(CheckReport::diff(
-                "fused_vs_generic/taken",
-                &name,
-                f32::INFINITY,
-                tol,
-                "the fused kernels declined this shape".into(),
-            ));
+            out.push(CheckReport::declined(&name, tol));
             continue;
         }
         let (y_f, g_f) = run(true);

@@ -67,6 +67,18 @@ impl CheckReport {
         }
     }
 
+    /// A failed `fused_vs_generic/taken` report: the fused kernels declined the shape `model`,
+    /// so a comparison there would be of the generic path with itself.
+    pub(crate) fn declined(model: &str, tolerance: f32) -> Self {
+        CheckReport::diff(
+            "fused_vs_generic/taken",
+            model,
+            f32::INFINITY,
+            tolerance,
+            "the fused kernels declined this shape".into(),
+        )
+    }
+
     pub(crate) fn verdict(
         check: &str,
         model: &str,

@@ -322,20 +322,19 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         let k = 1.0 / (d_in as f64).sqrt();
         let w0 =
             Tensor::<B, 2>::random([d_in, d_out], Distribution::Uniform(-k, k), device).inner();
-        let unit = |n: usize| {
-            let x = Tensor::<B, 1>::random([n], Distribution::Normal(0.0, 1.0), device);
-            x.clone() / x.square().sum().sqrt()
-        };
+        let normalise = |x: Tensor<B, 1>| x.clone() / x.square().sum().sqrt();
         // σ̂ of the order of the top singular value: u, v one power step from random.
-        let v0 = unit(d_in);
-        let u0 = {
-            let wu = v0
-                .clone()
+        let v0 = normalise(Tensor::random(
+            [d_in],
+            Distribution::Normal(0.0, 1.0),
+            device,
+        ));
+        let u0 = normalise(
+            v0.clone()
                 .reshape([1, d_in])
-                .matmul(Tensor::from_inner(w0.clone()));
-            let wu = wu.reshape([d_out]);
-            wu.clone() / wu.square().sum().sqrt()
-        };
+                .matmul(Tensor::from_inner(w0.clone()))
+                .reshape([d_out]),
+        );
         let g0 = Tensor::<B, 1>::from_floats([1.7], device);
         let dy = Tensor::<B, 2>::random([d_in, d_out], Distribution::Normal(0.0, 1.0), device);
         set_enabled(true);
@@ -347,13 +346,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         ))
         .is_ok();
         if !taken {
-            out.push(CheckReport::diff(
-                "fused_vs_generic/taken",
-                &name,
-                f32::INFINITY,
-                tol,
-                "the fused kernels declined this shape".into(),
-            ));
+            out.push(CheckReport::declined(&name, tol));
             continue;
         }
         let run = |on: bool| {

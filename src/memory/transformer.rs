@@ -25,12 +25,12 @@
 //! Every linear layer runs through [`crate::rows::linear`] (one product over the flattened
 //! `N·L` rows; Burn's `Linear::forward` on `[N, L, ·]` differentiates its weight as `N`
 //! products summed afterwards). A window's causal attention is [`attention::causal`] (one fused
-//! launch each way on the CubeCL backends) and every LayerNorm [`layer_norm`] (fused likewise);
-//! the LayerNorms therefore keep Burn's default ε = 1e-5 ([`crate::fp::ln_tanh::EPSILON`]),
-//! which the kernels use. An FB-Transformer learning step (`--preset small`, L = 8) launches
-//! 1,123 kernels with both against 2,273 without (WGPU count, `scripts/launches.py`). The
-//! σ-reparameterised weight `γ W / σ̂` is [`super::sigma_scale::sigma_scaled`] (one launch each
-//! way there too).
+//! launch each way on the CubeCL backends), every LayerNorm [`layer_norm`] (fused likewise)
+//! and the σ-reparameterised weight `γ W / σ̂` [`super::sigma_scale::sigma_scaled`] (one launch
+//! each way too); the LayerNorms therefore keep Burn's default ε = 1e-5
+//! ([`crate::fp::ln_tanh::EPSILON`]), which the kernels use. An FB-Transformer learning step
+//! (`--preset small`, L = 8) launches 927 kernels with the three against 2,261 without (WGPU
+//! count, `scripts/launches.py`).
 
 use super::{
     MemoryKind, MemoryModel, MemoryState, NamedShape, attention, check_sequence, check_step,
@@ -311,20 +311,23 @@ type Kv<B> = (Tensor<B, 4>, Tensor<B, 4>);
 impl<B: Backend> AttentionLayer<B> {
     /// `x: [N, L, d]` with cached keys/values of `C` earlier tokens → (`[N, L, d]`, keys and
     /// values of all `C + L` tokens). Query `i` attends to the cache and to new tokens `0..=i`.
-    /// Without a cache (every training window) the attention is [`attention::causal`], fused
+    /// Without a cache (every training window) the attention is [`attention::causal_with_kv`], fused
     /// on the raw CubeCL backends; after one, [`attention::attend`].
     fn forward(&self, x: Tensor<B, 3>, cache: Option<Kv<B>>) -> (Tensor<B, 3>, Kv<B>) {
         let [n, l, _] = x.dims();
         let (h, dh) = (self.n_heads, self.d_head);
         let qkv = self.qkv.forward(x);
-        let [q, k_new, v_new] = attention::split_heads(qkv.clone(), h, dh);
         let (o, kv) = match cache {
             Some((kc, vc)) => {
+                let [q, k_new, v_new] = attention::split_heads(qkv, h, dh);
                 let k = Tensor::cat(vec![kc, k_new], 2);
                 let v = Tensor::cat(vec![vc, v_new], 2);
                 (attention::attend(q, k.clone(), v.clone()), (k, v))
             }
-            None => (attention::causal(qkv, h, dh), (k_new, v_new)),
+            None => {
+                let (o, [k, v]) = attention::causal_with_kv(qkv, h, dh);
+                (o, (k, v))
+            }
         };
         let o = (o.reshape([n, l, h, dh]) * self.head_scale.val().reshape([1, 1, h, 1])).reshape([
             n,
