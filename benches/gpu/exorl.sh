@@ -11,19 +11,37 @@
 # carry the unpacked folder and name it in $FROM (it is copied to $OUT/exorl-gpu first; the
 # experiment resumes every unfinished run from its checkpoint).
 # $SEEDS (default 0), $STEPS (16000), $EVERY (4000), $JOBS (2) and $ROLLOUTS per task and K
-# (default 10, the paper's; the 2026-12-15 run had 5, too few to rank the methods) set the grid.
+# (default 10, the paper's; the 2026-12-15 run had 5, too few to rank the methods) set the grid;
+# $METHODS (default fb-gru,fb-stack) the methods; PROCS=1 runs each run in its own process.
 source "$(dirname "$0")/setup.sh"
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/machine.txt" 2>&1
 nproc >> "$OUT/machine.txt"
 for t in perf nsys py-spy ncu; do echo "$t: $(command -v $t || ls /opt/nvidia/nsight-*/*/$t /usr/local/cuda/bin/$t 2>/dev/null | head -1)"; done >> "$OUT/machine.txt"
 if [ -n "${FROM:-}" ]; then mkdir -p "$OUT/exorl-gpu" && cp -r "$FROM"/. "$OUT/exorl-gpu"/; fi
-log "experiment dynamics (cuda)"
-timeout "${SECS:-500}" "$BIN/fpmem" experiment dynamics --domains walker-occluded \
-    --methods fb-gru,fb-stack --seeds "${SEEDS:-0}" --preset reduced --config configs/popgym-medium.toml \
-    --steps "${STEPS:-16000}" --eval-every "${EVERY:-4000}" --rollouts "${ROLLOUTS:-10}" --episodes 40 --explorer rnd \
-    --rnd-hidden 256 --rnd-batch 256 --jobs "${JOBS:-2}" --backend cuda --datasets runs/exorl-rnd/datasets \
-    --out "$OUT/exorl-gpu" > "$OUT/exorl.log" 2>&1
-echo "rc $?" >> "$OUT/exorl.log"
+# `dyn SEEDS METHODS JOBS LOG`: the experiment for those seeds and methods, stopped at $SECS.
+dyn() {
+  timeout "${SECS:-500}" "$BIN/fpmem" experiment dynamics --domains walker-occluded \
+      --methods "$2" --seeds "$1" --preset reduced --config configs/popgym-medium.toml \
+      --steps "${STEPS:-16000}" --eval-every "${EVERY:-4000}" --rollouts "${ROLLOUTS:-10}" --episodes 40 --explorer rnd \
+      --rnd-hidden 256 --rnd-batch 256 --jobs "$3" --backend cuda --datasets runs/exorl-rnd/datasets \
+      --out "$OUT/exorl-gpu" > "$4" 2>&1
+  echo "rc $?" >> "$4"
+}
+METHODS=${METHODS:-fb-gru,fb-stack}
+if [ -n "${PROCS:-}" ]; then
+  # PROCS=1: every (method, seed) run in a process of its own, all at once. The runs of one
+  # process share CubeCL's one device thread, which bounds a learning step on CUDA (BENCHMARKS.md,
+  # host profiles), so separate processes overlap on the GPU where `--jobs` threads queue.
+  log "experiment dynamics (cuda), one process per run: seeds ${SEEDS:-0}, methods $METHODS"
+  for s in ${SEEDS//,/ }; do for m in ${METHODS//,/ }; do
+    dyn "$s" "$m" 1 "$OUT/exorl-$m-$s.log" &
+  done; done
+  wait
+  cat "$OUT"/exorl-*-*.log > "$OUT/exorl.log" && rm -f "$OUT"/exorl-*-*.log
+else
+  log "experiment dynamics (cuda)"
+  dyn "${SEEDS:-0}" "$METHODS" "${JOBS:-2}" "$OUT/exorl.log"
+fi
 log "experiment ended"
 rm -rf "$OUT/exorl-gpu/datasets"
 tar czf "$OUT/exorl-gpu.tgz" -C "$OUT" exorl-gpu && rm -rf "$OUT/exorl-gpu"
