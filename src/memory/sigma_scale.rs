@@ -45,9 +45,14 @@ pub fn enabled() -> bool {
 }
 
 /// `σ̂ = vᵀ W u` for `w: [d_in, d_out]`, `u: [d_out]`, `v: [d_in]` → `[1]` (tensor operations).
+///
+/// Written as the sum of `v_i W_ij u_j`, not as a product: on CUDA `Tensor::matmul` rounds its
+/// operands to TF32 (`crate::matmul`), which put this generic form ≈ 1e-4 away from the fused
+/// kernel's f32 sum in `fpmem selftest --only fused-sigma` (H200, 2026-12-24) even with TF32
+/// switched off for the check. Element-wise, it is f32 on every backend.
 pub fn sigma<B: Backend>(w: Tensor<B, 2>, u: Tensor<B, 1>, v: Tensor<B, 1>) -> Tensor<B, 1> {
-    let [d_in, _] = w.dims();
-    (v.reshape([1, d_in]).matmul(w).reshape([-1]) * u).sum()
+    let [d_in, d_out] = w.dims();
+    (w * v.reshape([d_in, 1]) * u.reshape([1, d_out])).sum()
 }
 
 /// `Ŵ = (γ / σ̂) W` with tensor operations on every backend; `gamma: [1]`.
