@@ -28,11 +28,12 @@ dyn() {
   echo "rc $?" >> "$4"
 }
 METHODS=${METHODS:-fb-gru,fb-stack}
+SEEDS=${SEEDS:-0}
 if [ -n "${PROCS:-}" ]; then
   # PROCS=1: every (method, seed) run in a process of its own, all at once. The runs of one
   # process share CubeCL's one device thread, which bounds a learning step on CUDA (BENCHMARKS.md,
   # host profiles), so separate processes overlap on the GPU where `--jobs` threads queue.
-  log "experiment dynamics (cuda), one process per run: seeds ${SEEDS:-0}, methods $METHODS"
+  log "experiment dynamics (cuda), one process per run: seeds $SEEDS, methods $METHODS"
   for s in ${SEEDS//,/ }; do for m in ${METHODS//,/ }; do
     dyn "$s" "$m" 1 "$OUT/exorl-$m-$s.log" &
   done; done
@@ -40,7 +41,7 @@ if [ -n "${PROCS:-}" ]; then
   cat "$OUT"/exorl-*-*.log > "$OUT/exorl.log" && rm -f "$OUT"/exorl-*-*.log
 else
   log "experiment dynamics (cuda)"
-  dyn "${SEEDS:-0}" "$METHODS" "${JOBS:-2}" "$OUT/exorl.log"
+  dyn "$SEEDS" "$METHODS" "${JOBS:-2}" "$OUT/exorl.log"
 fi
 log "experiment ended"
 rm -rf "$OUT/exorl-gpu/datasets"
