@@ -884,6 +884,22 @@ fn fused_attention_equals_generic_on_wgpu() {
 /// with rows padded as on CUDA: `Ŵ` and the gradients of `W` and `γ` for the paper
 /// Transformer's four weight shapes, a transposed view and a `[5, 3]` one; the check fails any
 /// shape where the kernels did not run.
+/// The Transformer's position encoding in one launch ≡ its tensor-op form on WGPU/llvmpipe,
+/// with rows padded as on CUDA: windows of 64 tokens at the paper's width over 512 rows
+/// (first steps −3 ..= 996), and a `[3, 5, 6]` case; under autodiff the result is untracked.
+#[cfg(feature = "wgpu")]
+#[test]
+fn fused_positions_equal_generic_on_wgpu() {
+    use fpmem::cli::backend::WgpuBackend;
+    type W = Autodiff<WgpuBackend>;
+    let device = Default::default();
+    fpmem::set_pitched_outputs(true);
+    let reports = fpmem::memory::positions::check_fused::<W>(&device, 1e-5).unwrap();
+    assert_eq!(reports.len(), 4, "2 shapes × outputs, untracked");
+    assert_all_passed(&reports);
+    assert!(fpmem::memory::positions::enabled());
+}
+
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_sigma_equals_generic_on_wgpu() {

@@ -926,7 +926,8 @@ type NamedCheck<D> = (&'static str, fn(&D, f32) -> Result<Vec<CheckReport>>);
 /// (the S4D convolution kernel, [`crate::memory::s4d_fused`]), `fused-gelu-glu` (the S4D
 /// layer's activations, [`crate::memory::s4d_act`]), `fused-attention` (the Transformer's
 /// causal attention, [`crate::memory::attention`]), `fused-sigma` (its σ-reparameterised
-/// weights, [`crate::memory::sigma_scale`]), `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
+/// weights, [`crate::memory::sigma_scale`]), `fused-positions` (its position encoding,
+/// [`crate::memory::positions`]), `precise-matmul`, and every [`tiny_cases`] name (`gru`, `s4d`, `transformer/sigma`, …).
 pub fn check_names() -> Vec<String> {
     [
         "fused-gru",
@@ -939,6 +940,7 @@ pub fn check_names() -> Vec<String> {
         "fused-gelu-glu",
         "fused-attention",
         "fused-sigma",
+        "fused-positions",
         "precise-matmul",
     ]
     .into_iter()
@@ -982,7 +984,7 @@ pub fn run_all_with<B: AutodiffBackend>(
     B::seed(device, 0);
     let shape = CheckShape::TINY;
     let mut out = Vec::new();
-    let checks: [NamedCheck<B::Device>; 11] = [
+    let checks: [NamedCheck<B::Device>; 12] = [
         ("fused-gru", check_fused_gru::<B>),
         ("fused-optim", crate::optim::check_fused::<B>),
         ("fused-relu", crate::fp::relu::check_fused::<B>),
@@ -999,6 +1001,10 @@ pub fn run_all_with<B: AutodiffBackend>(
             crate::memory::attention::check_fused::<B>,
         ),
         ("fused-sigma", crate::memory::sigma_scale::check_fused::<B>),
+        (
+            "fused-positions",
+            crate::memory::positions::check_fused::<B>,
+        ),
         ("precise-matmul", crate::matmul::check_precise::<B>),
     ];
     for (name, check) in checks {

@@ -49,6 +49,9 @@ mod gru_tile_backward;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod gru_tile_kernel;
 pub mod identity;
+pub mod positions;
+#[cfg(any(feature = "cuda", feature = "wgpu"))]
+mod positions_kernel;
 pub mod s4d;
 pub mod s4d_act;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]

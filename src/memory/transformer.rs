@@ -475,26 +475,6 @@ impl<B: Backend> MemoryState<B> for TransformerState<B> {
 }
 
 impl<B: Backend> TransformerMemory<B> {
-    /// Sinusoidal encoding of float positions `pos: [N, L]` → `[N, L, d]` (interleaved
-    /// sin/cos as AMAGO's `FixedPosEmb`).
-    fn positional_encoding(&self, pos: Tensor<B, 2>) -> Tensor<B, 3> {
-        let [n, l] = pos.dims();
-        let half = self.d_model / 2;
-        // 10000^(−2i/d) = exp(2i · (−ln 10000 / d)), i = 0..d/2
-        let c = -(10000f64.ln()) / self.d_model as f64;
-        let freqs = Tensor::<B, 1, Int>::arange(0..half as i64, &pos.device())
-            .float()
-            .mul_scalar(2.0 * c)
-            .exp()
-            .reshape([1, 1, half]);
-        let angles = pos.unsqueeze_dim::<3>(2) * freqs; // [N, L, d/2]
-        Tensor::stack::<4>(vec![angles.clone().sin(), angles.cos()], 3).reshape([
-            n,
-            l,
-            self.d_model,
-        ])
-    }
-
     fn check_state(&self, state: &TransformerState<B>) -> Result<()> {
         if let Some(cache) = &state.cache {
             if cache.len() != self.blocks.len() {
@@ -532,16 +512,12 @@ impl<B: Backend> TransformerMemory<B> {
         &self,
         x: Tensor<B, 3>,
         state: TransformerState<B>,
-    ) -> (Tensor<B, 3>, TransformerState<B>) {
-        let [n, l, _] = x.dims();
-        let device = x.device();
-        let offsets = Tensor::<B, 1, Int>::arange(0..l as i64, &device).reshape([1, l]);
-        let pos = (state.next_step.clone().reshape([n, 1]) + offsets)
-            .clamp_min(0)
-            .float();
+    ) -> Result<(Tensor<B, 3>, TransformerState<B>)> {
+        let [_, l, _] = x.dims();
+        let pos = super::positions::encoding(state.next_step.clone(), l, self.d_model)?;
         let mut h = self
             .dropout_emb
-            .forward(crate::rows::linear(&self.inp, x) + self.positional_encoding(pos));
+            .forward(crate::rows::linear(&self.inp, x) + pos);
         let mut caches = Vec::with_capacity(self.blocks.len());
         let mut old = state.cache.map(|c| c.into_iter());
         for block in &self.blocks {
@@ -551,14 +527,14 @@ impl<B: Backend> TransformerMemory<B> {
             caches.push(kv);
         }
         let y = layer_norm(&self.norm, h);
-        (
+        Ok((
             y,
             TransformerState {
                 cache: Some(caches),
                 next_step: state.next_step.add_scalar(l as i64),
                 cached: state.cached + l,
             },
-        )
+        ))
     }
 }
 
@@ -622,7 +598,7 @@ impl<B: Backend> MemoryModel<B> for TransformerMemory<B> {
             self.d_input,
             state.batch_size(),
         )?;
-        Ok(self.run(x, state))
+        self.run(x, state)
     }
 
     /// `x: [N, D] → y: [N, d]`; attends to the whole cached episode.
@@ -639,7 +615,7 @@ impl<B: Backend> MemoryModel<B> for TransformerMemory<B> {
             state.batch_size(),
         )?;
         let [n, d] = x.dims();
-        let (y, s) = self.run(x.reshape([n, 1, d]), state);
+        let (y, s) = self.run(x.reshape([n, 1, d]), state)?;
         Ok((y.reshape([n, self.d_model]), s))
     }
 
