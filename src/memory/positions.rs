@@ -4,9 +4,9 @@
 //! `p = max(s_n + t, 0)` and `f_i = 10000^(−2i/d)`.
 //!
 //! The positions are constants of a pass (no gradient). On the raw CubeCL backends the encoding
-//! is one launch (`positions_kernel.rs`); Burn's tensor operations take about thirteen (the two
+//! is one launch (`positions_kernel.rs`); Burn's tensor operations take eleven launches (the two
 //! `arange`s, the offset and clamp, the casts, the frequencies, the product, `sin`, `cos`, the
-//! interleaving), in each of a learning step's Transformer passes. Elsewhere it is
+//! interleaving; counted on WGPU), in each of a learning step's Transformer passes. Elsewhere it is
 //! [`encoding_generic`], the reference the kernel is compared against ([`check_fused`]:
 //! `tests/memory.rs` on WGPU, `fpmem selftest --only fused-positions` on CUDA). On by default;
 //! `FPMEM_FUSED_POS=generic` switches it off.

@@ -1,6 +1,6 @@
 //! CubeCL kernel of [`super::positions`]: the Transformer's sinusoidal position encoding of a
 //! window, one unit per output entry, read from the per-row first step (`steps: [N]`, integer)
-//! instead of the thirteen tensor operations of the generic form. Every index goes through the
+//! instead of the generic form's eleven launches. Every index goes through the
 //! tensors' strides.
 //!
 //! Layouts: `steps: [N]` (the integer element type), `out: [N, L, d]`.
