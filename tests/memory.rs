@@ -880,10 +880,6 @@ fn fused_attention_equals_generic_on_wgpu() {
     assert_all_passed(&reports);
 }
 
-/// The σ-reparameterised weight's kernels (`memory::sigma_scale`) ≡ the tensor-op form on WGPU,
-/// with rows padded as on CUDA: `Ŵ` and the gradients of `W` and `γ` for the paper
-/// Transformer's four weight shapes, a transposed view and a `[5, 3]` one; the check fails any
-/// shape where the kernels did not run.
 /// The Transformer's position encoding in one launch ≡ its tensor-op form on WGPU/llvmpipe,
 /// with rows padded as on CUDA: windows of 64 tokens at the paper's width over 512 rows
 /// (first steps −3 ..= 996), and a `[3, 5, 6]` case; under autodiff the result is untracked.
@@ -900,6 +896,10 @@ fn fused_positions_equal_generic_on_wgpu() {
     assert!(fpmem::memory::positions::enabled());
 }
 
+/// The σ-reparameterised weight's kernels (`memory::sigma_scale`) ≡ the tensor-op form on WGPU,
+/// with rows padded as on CUDA: `Ŵ` and the gradients of `W` and `γ` for the paper
+/// Transformer's four weight shapes, a transposed view and a `[5, 3]` one; the check fails any
+/// shape where the kernels did not run.
 #[cfg(feature = "wgpu")]
 #[test]
 fn fused_sigma_equals_generic_on_wgpu() {

@@ -81,9 +81,19 @@ pub fn encoding_generic<B: Backend>(
     d_model: usize,
 ) -> Result<Tensor<B, 3>> {
     check_dims(len, d_model)?;
-    let [n] = first.dims();
+    Ok(generic(first, len, d_model))
+}
+
+/// [`encoding_generic`] after its checks.
+fn generic<B: Backend>(first: Tensor<B, 1, Int>, len: usize, d_model: usize) -> Tensor<B, 3> {
     let angles = angles(first, len, d_model);
-    Ok(Tensor::stack::<4>(vec![angles.clone().sin(), angles.cos()], 3).reshape([n, len, d_model]))
+    interleave(angles.clone().sin(), angles.cos())
+}
+
+/// `[N, L, d/2]` twice → `[N, L, d]`, `out[.., 2i] = even[.., i]`, `out[.., 2i + 1] = odd[.., i]`.
+fn interleave<B: Backend>(even: Tensor<B, 3>, odd: Tensor<B, 3>) -> Tensor<B, 3> {
+    let [n, l, half] = even.dims();
+    Tensor::stack::<4>(vec![even, odd], 3).reshape([n, l, 2 * half])
 }
 
 /// The angles `p · f_i`, `first: [N]` → `[N, len, d_model / 2]` (tensor operations).
@@ -115,7 +125,7 @@ pub fn encoding<B: Backend>(
     check_dims(len, d_model)?;
     match fused(first, len, d_model) {
         Ok(p) => Ok(p),
-        Err(first) => encoding_generic(first, len, d_model),
+        Err(first) => Ok(generic(first, len, d_model)),
     }
 }
 
@@ -145,7 +155,6 @@ mod imp {
     use crate::cube::{prim, run_as};
     use burn::backend::Autodiff;
     use burn::tensor::backend::Backend;
-    use burn::tensor::ops::IntTensor;
     use burn::tensor::{Int, Tensor};
     use burn_cubecl::tensor::CubeTensor;
     use burn_cubecl::{BoolElement, CubeBackend, CubeRuntime, FloatElement, IntElement};
@@ -197,8 +206,7 @@ mod imp {
             let [n] = first.dims();
             let device = first.device();
             let out = crate::cube::empty::<Self, 3>([n, len, d_model], &device);
-            let steps: IntTensor<Self> = first.into_primitive();
-            let steps: CubeTensor<R> = steps;
+            let steps: CubeTensor<R> = first.into_primitive();
             let client = steps.client.clone();
             let (count, dim) = crate::cube::elementwise_dims(&client, n * len * d_model);
             let o: CubeTensor<R> = prim(out.clone());
@@ -253,7 +261,7 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         // ≈ 1e-4 between any two f32 implementations: each entry's difference is taken
         // relative to max(1, a) (|Δ sin a| ≤ |Δa|). A wrong frequency or position is O(1).
         let a = angles(first.inner(), len, d_model);
-        let scale = Tensor::stack::<4>(vec![a.clone(), a], 3)
+        let scale = interleave(a.clone(), a)
             .reshape([rows * len * d_model])
             .clamp_min(1.0);
         let diff = ((fused.reshape([rows * len * d_model])
