@@ -83,9 +83,11 @@ static RAW: Switch = Switch::new("FPMEM_GRU_RAW");
 /// device thread, straight to cuBLAS and the CUDA driver, instead of 2 · L launches through
 /// Burn and CubeCL). It runs only while the products are cuBLAS's
 /// ([`crate::matmul::Kernel::Cublas`], TF32 on) on `--backend cuda`, with f32 tensors; elsewhere
-/// the per-step path does. With `FPMEM_GRU_GRAPHS=on` (off by default: not yet run on a GPU)
-/// each pass is captured once into a CUDA graph and replayed when an identical pass (same
-/// buffers, shapes, stream) comes again, as every learning step's do. Default: **on** unless the environment
+/// the per-step path does. With `FPMEM_GRU_GRAPHS=on` each pass is captured once into a CUDA
+/// graph and replayed when an identical pass (same buffers, shapes, stream) comes again. Off by
+/// default: on an H200 (2026-12-24, BENCHMARKS.md) no pass was ever replayed, since a learning
+/// step does not get the same buffer addresses back from CubeCL's memory pool, and the capture
+/// made the FB-GRU step slower (L 32 25.8 against 21.3 ms). Default: **on** unless the environment
 /// has `FPMEM_GRU_RAW=off` (or `generic`). Without effect while [`enabled`] is off.
 pub fn set_raw(enabled: bool) {
     RAW.set(enabled);

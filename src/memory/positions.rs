@@ -9,7 +9,9 @@
 //! interleaving; counted on WGPU), in each of a learning step's Transformer passes. Elsewhere it is
 //! [`encoding_generic`], the reference the kernel is compared against ([`check_fused`]:
 //! `tests/memory.rs` on WGPU, `fpmem selftest --only fused-positions` on CUDA). On by default;
-//! `FPMEM_FUSED_POS=generic` switches it off.
+//! `FPMEM_FUSED_POS=generic` switches it off. Measured on two H200s (2026-12-24, BENCHMARKS.md):
+//! ≈ 0.3 ms less per FB-Transformer L 64 learning step (≈ 12.3 ms), and on CUDA the kernel
+//! equals the tensor operations exactly.
 //!
 //! A cached `[1, L, d]` table would not serve training: the windows start at real episode steps
 //! (`first_step`), one per row, not at 0.
