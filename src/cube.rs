@@ -222,12 +222,15 @@ pub(crate) fn empty<B: Backend, const D: usize>(
 /// A process-wide on/off switch of one fast path, read once from the environment variable
 /// `env` until [`Switch::set`] overrides it. A switch made with [`Switch::new`] is on unless
 /// `env` is `generic` or `off`; one made with [`Switch::new_off`] is off unless `env` is
-/// `fused` or `on`.
+/// `fused` or `on`. [`Switch::get_or`] takes the default from the caller instead (a fast path
+/// worth it on one backend and not on another).
 pub(crate) struct Switch {
     env: &'static str,
     default_on: bool,
     state: AtomicU8,
-    from_env: OnceLock<bool>,
+    /// `Some(true)` for `fused`/`on`, `Some(false)` for `generic`/`off`, `None` for anything
+    /// else (unset included).
+    from_env: OnceLock<Option<bool>>,
 }
 
 const UNSET: u8 = 0;
@@ -262,21 +265,53 @@ impl Switch {
             .store(if on { ON } else { OFF }, Ordering::Relaxed);
     }
 
-    /// Whether the fast path is on.
+    /// Whether the fast path is on: [`Switch::get_or`] with the switch's own default.
     pub(crate) fn get(&self) -> bool {
+        self.get_or(self.default_on)
+    }
+
+    /// Whether the fast path is on, where neither [`Switch::set`] nor the environment says:
+    /// then `default`.
+    pub(crate) fn get_or(&self, default: bool) -> bool {
+        self.overridden()
+            .or_else(|| self.env_word())
+            .unwrap_or(default)
+    }
+
+    /// What [`Switch::set`] said last, if anything (to save and [`Switch::restore`] around a
+    /// check that flips the switch).
+    pub(crate) fn overridden(&self) -> Option<bool> {
         match self.state.load(Ordering::Relaxed) {
-            ON => true,
-            OFF => false,
-            _ => *self.from_env.get_or_init(|| {
-                let value = std::env::var(self.env).unwrap_or_default();
-                let is = |word: &str| value.eq_ignore_ascii_case(word);
-                if self.default_on {
-                    !(is("generic") || is("off"))
-                } else {
-                    is("fused") || is("on")
-                }
-            }),
+            ON => Some(true),
+            OFF => Some(false),
+            _ => None,
         }
+    }
+
+    /// Puts back a state of [`Switch::overridden`]: `None` hands the switch back to the
+    /// environment and the default.
+    pub(crate) fn restore(&self, state: Option<bool>) {
+        let v = match state {
+            Some(true) => ON,
+            Some(false) => OFF,
+            None => UNSET,
+        };
+        self.state.store(v, Ordering::Relaxed);
+    }
+
+    /// What `env` says, read once: `fused`/`on`, `generic`/`off` (any case), else nothing.
+    fn env_word(&self) -> Option<bool> {
+        *self.from_env.get_or_init(|| {
+            let value = std::env::var(self.env).unwrap_or_default();
+            let is = |word: &str| value.eq_ignore_ascii_case(word);
+            if is("fused") || is("on") {
+                Some(true)
+            } else if is("generic") || is("off") {
+                Some(false)
+            } else {
+                None
+            }
+        })
     }
 }
 
@@ -298,5 +333,24 @@ mod tests {
         off.set(true);
         assert!(!on.get());
         assert!(off.get());
+    }
+
+    // A switch whose default the caller gives (the multi-tensor launches: on for CUDA only):
+    // `set` wins over the default, and `restore(None)` gives the default back.
+    #[test]
+    fn get_or_takes_the_callers_default_until_set_and_restore_undoes_set() {
+        let s = Switch::new_off("FPMEM_TEST_UNSET_SWITCH_AUTO");
+        assert!(s.get_or(true) && !s.get_or(false));
+        assert_eq!(s.overridden(), None);
+        s.set(false);
+        assert!(!s.get_or(true));
+        assert_eq!(s.overridden(), Some(false));
+        s.set(true);
+        assert!(s.get_or(false));
+        let saved = s.overridden();
+        s.restore(None);
+        assert!(s.get_or(true) && !s.get_or(false));
+        s.restore(saved);
+        assert!(s.get_or(false));
     }
 }

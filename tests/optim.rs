@@ -112,6 +112,12 @@ fn fused_optimiser_equals_generic_on_wgpu() {
         "adam and blend per tensor, adam, blend and a module's Polyak step multi-tensor"
     );
     assert!(reports.iter().all(|r| r.passed), "{reports:#?}");
+    // The multi-tensor launches are off by default on WGPU (on CUDA they are on), also after
+    // the check has flipped their switch and handed it back.
+    if std::env::var_os("FPMEM_MULTI_TENSOR").is_none() {
+        assert!(!fpmem::optim::multi_tensor::<Ad>());
+        assert!(!fpmem::optim::multi_tensor::<WgpuBackend>());
+    }
 }
 
 #[cfg(feature = "wgpu")]

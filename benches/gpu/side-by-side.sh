@@ -45,7 +45,9 @@ for spec in ${CASES:-fb-gru:32 fb-gru:64 fb-s4d:64 fb-transformer:64 fb-stack:4 
   for w in $env; do case $w in BIN=*) f=${w#BIN=} ;; esac; done
   env=$(for w in $env; do case $w in BIN=*) ;; *) printf '%s ' "$w" ;; esac; done)
   mark "$spec"
-  F=$f BENV=$env bench_update "${CASE_SECS:-45}" --agent "${case%%:*}" --window "${case##*:}"
+  # $CASE_SECS (default 90): the multi-tensor Adam/Polyak kernels, on by default on CUDA, kept
+  # a cold machine's first FB-Transformer process from its first update for > 60 s (2026-12-24).
+  F=$f BENV=$env bench_update "${CASE_SECS:-90}" --agent "${case%%:*}" --window "${case##*:}"
 done
 if has update && left; then
   log "torch reference (update)"

@@ -432,7 +432,14 @@ pub fn run(cmd: BenchCommand) -> CliResult {
                         (
                             t,
                             gru_fused::available::<Bk>() && gru_fused::enabled(),
-                            optim::available::<Bk>() && optim::enabled(),
+                            match (
+                                optim::available::<Bk>() && optim::enabled(),
+                                optim::multi_tensor::<Bk>(),
+                            ) {
+                                (false, _) => "generic",
+                                (true, false) => "fused",
+                                (true, true) => "multi",
+                            },
                             ln_tanh::available::<Bk>() && ln_tanh::enabled(),
                         )
                     })
@@ -468,7 +475,7 @@ pub fn run(cmd: BenchCommand) -> CliResult {
             gru_kind,
             graphs.0,
             graphs.1,
-            kind(fused_optim),
+            fused_optim,
             kind(fused_ln),
             median(&t.times),
             median(&t.enqueue),

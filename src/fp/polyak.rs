@@ -83,7 +83,7 @@ pub fn polyak<B: AutodiffBackend, M: AutodiffModule<B>>(
     let mut c = CollectInner::<B>(Vec::new());
     online.visit(&mut c);
     let c = if crate::optim::multi_on::<B::InnerBackend>() {
-        // One launch for many tensor pairs (`FPMEM_MULTI_TENSOR=on`), where the structures
+        // One launch for many tensor pairs (the default on CUDA, `FPMEM_MULTI_TENSOR`), where the structures
         // match; else the per-tensor blends below.
         let mut t = CollectTarget::<B::InnerBackend>(Vec::new());
         target.visit(&mut t);

@@ -95,7 +95,8 @@ impl<B: AutodiffBackend> Adam<B> {
         &self.config
     }
 
-    /// [`Adam::step`] through the multi-tensor launches (`FPMEM_MULTI_TENSOR=on`): every
+    /// [`Adam::step`] through the multi-tensor launches (on CUDA by default; `FPMEM_MULTI_TENSOR`,
+    /// [`super::set_multi_tensor`]): every
     /// parameter with a gradient is collected first, the parameters of one step count share
     /// their scalars and go to [`adam_update_many`] together, and a second pass over the module
     /// puts the results in place.

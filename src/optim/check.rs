@@ -7,10 +7,8 @@ use burn::optim::GradientsParams;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::{Distribution, Tensor};
 
-use super::fused::blend_many;
-use super::{
-    AdamConfig, MULTI_MAX, available, blend, enabled, multi_tensor, set_enabled, set_multi_tensor,
-};
+use super::fused::{blend_many, restore_multi_tensor, saved_multi_tensor};
+use super::{AdamConfig, MULTI_MAX, available, blend, enabled, set_enabled, set_multi_tensor};
 use crate::Result;
 use crate::cube::{prim, wrap};
 use crate::memory::conformance::{CheckReport, max_rel_diff};
@@ -104,7 +102,7 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
         }
         flat(&m.valid())
     };
-    let was_multi = multi_tensor();
+    let was_multi = saved_multi_tensor();
     let fused = train_with(true, false);
     let multi = train_with(true, true);
     let generic = train_with(false, false);
@@ -187,7 +185,7 @@ pub fn check_fused<B: AutodiffBackend>(device: &B::Device, tol: f32) -> Result<V
     let module_multi = through(true);
     let module_generic = through(false);
     set_enabled(was);
-    set_multi_tensor(was_multi);
+    restore_multi_tensor(was_multi);
     let polyak_module = CheckReport::diff(
         "multi_vs_generic/polyak",
         "optim",

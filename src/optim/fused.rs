@@ -23,23 +23,42 @@ pub fn enabled() -> bool {
 
 static MULTI: Switch = Switch::new_off("FPMEM_MULTI_TENSOR");
 
-/// Turns the multi-tensor launches on or off for the whole process: one Adam launch for up to
-/// [`MULTI_MAX`] parameter tensors of an optimiser, one Polyak launch for up to as many tensor
-/// pairs (`adam_step_many`, `blend_many` in `src/optim/kernel.rs`) instead of one launch per
-/// tensor — an FB-GRU update's 56 Adam and 34 blend launches become 3 and 2 on CUDA (1,024
-/// bindings), 15 and 4 on llvmpipe (31), counted with `scripts/launches.py`. Default: **off**
-/// unless the environment has `FPMEM_MULTI_TENSOR=on`: on an H100 (2026-12-15) it made the
-/// launch-bound FB-stack step 11.48 → 10.99 ms, but the first update took 42.8 s against 6.0 s
-/// (NVRTC compiling the kernels with up to 32 × 7 bindings, once per chunk length), which
-/// 0.5 ms per step repays only after ≈ 75,000 steps (BENCHMARKS.md). Turn it on for long runs.
-/// Without effect while [`enabled`] is off.
+/// Turns the multi-tensor launches on or off for the whole process, on every backend: one Adam
+/// launch for up to [`MULTI_MAX`] parameter tensors of an optimiser, one Polyak launch for up
+/// to as many tensor pairs (`adam_step_many`, `blend_many` in `src/optim/kernel.rs`) instead of
+/// one launch per tensor. An FB-GRU update's 56 Adam and 34 blend launches become 3 and 2 on
+/// CUDA (1,024 bindings), 15 and 4 on llvmpipe (31); an FB-Transformer update's 96 and 62
+/// fall as far (counted with `scripts/launches.py`).
+///
+/// **Default (neither this nor `FPMEM_MULTI_TENSOR=on`/`off` says): on for CUDA, off
+/// elsewhere.** On an H200 (2026-12-24, BENCHMARKS.md) they took the FB-Transformer L 64 step
+/// from 12.4–12.6 to 11.7–11.8 ms and FB-GRU L 32 from 10.7–10.8 to 10.4–10.5 ms, and the
+/// training curve of a CUDA run was the same at every checkpoint (the per-element arithmetic
+/// is the same). The price is compile time on a machine's first run: NVRTC compiles one kernel
+/// per chunk length with up to 32 × 7 bindings, ≈ 23–37 s more on the first update, less once
+/// CubeCL's cache holds them; at 0.3–0.8 ms per step that is repaid within ≈ 50,000–120,000
+/// steps of a 1M-step run. On WGPU they stay off by default: llvmpipe's 31 bindings leave
+/// little to save and the test suite would compile them. Without effect while [`enabled`] is
+/// off.
 pub fn set_multi_tensor(enabled: bool) {
     MULTI.set(enabled);
 }
 
-/// Whether the multi-tensor launches are on.
-pub fn multi_tensor() -> bool {
-    MULTI.get()
+/// Whether the multi-tensor launches are chosen for backend `B`: [`set_multi_tensor`], else
+/// `FPMEM_MULTI_TENSOR`, else on for CUDA only (see there). They run where this holds, the
+/// fused kernels are [`enabled`] and [`available`] on `B`.
+pub fn multi_tensor<B: Backend>() -> bool {
+    MULTI.get_or(crate::cube::is_cuda_raw::<B>())
+}
+
+/// The state [`set_multi_tensor`] left, to put back with [`restore_multi_tensor`].
+pub(crate) fn saved_multi_tensor() -> Option<bool> {
+    MULTI.overridden()
+}
+
+/// Puts back a state of [`saved_multi_tensor`] (`None`: the environment and the default again).
+pub(crate) fn restore_multi_tensor(state: Option<bool>) {
+    MULTI.restore(state);
 }
 
 /// Tensors per multi-tensor launch at most (fewer where the runtime has fewer bindings: an
@@ -77,7 +96,7 @@ pub fn multi_max() -> usize {
 
 /// Whether the multi-tensor path runs on backend `B` now.
 pub(crate) fn multi_on<B: Backend>() -> bool {
-    enabled() && multi_tensor() && available::<B>()
+    enabled() && multi_tensor::<B>() && available::<B>()
 }
 
 /// One parameter of a multi-tensor Adam step, rank-erased: parameter, gradient and the previous

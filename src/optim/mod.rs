@@ -10,9 +10,9 @@
 //! Burn's fusion backends) the same arithmetic runs as tensor operations in Burn's order, so on
 //! ndarray the result is bit-identical to Burn's `Adam` (tested).
 //!
-//! `FPMEM_FUSED_OPTIM=generic` (or [`set_enabled`]) switches the kernels off;
-//! `FPMEM_MULTI_TENSOR=on` (or [`set_multi_tensor`]) steps up to [`MULTI_MAX`] tensors per
-//! launch.
+//! `FPMEM_FUSED_OPTIM=generic` (or [`set_enabled`]) switches the kernels off.
+//! On CUDA, by default, up to [`MULTI_MAX`] tensors are stepped per launch
+//! ([`set_multi_tensor`]; `FPMEM_MULTI_TENSOR=on` or `off` for every backend).
 
 mod adam;
 mod check;
