@@ -27,16 +27,16 @@ static MULTI: Switch = Switch::new_off("FPMEM_MULTI_TENSOR");
 /// launch for up to [`MULTI_MAX`] parameter tensors of an optimiser, one Polyak launch for up
 /// to as many tensor pairs (`adam_step_many`, `blend_many` in `src/optim/kernel.rs`) instead of
 /// one launch per tensor. An FB-GRU update's 56 Adam and 34 blend launches become 3 and 2 on
-/// CUDA (1,024 bindings), 15 and 4 on llvmpipe (31); an FB-Transformer update's 96 and 62
-/// fall as far (counted with `scripts/launches.py`).
+/// CUDA (1,024 bindings), 15 and 4 on llvmpipe (31), counted with `scripts/launches.py`; an
+/// FB-Transformer update has 96 and 62 per-tensor ones.
 ///
 /// **Default (neither this nor `FPMEM_MULTI_TENSOR=on`/`off` says): on for CUDA, off
 /// elsewhere.** On an H200 (2026-12-24, BENCHMARKS.md) they took the FB-Transformer L 64 step
 /// from 12.4–12.6 to 11.7–11.8 ms and FB-GRU L 32 from 10.7–10.8 to 10.4–10.5 ms, and the
 /// training curve of a CUDA run was the same at every checkpoint (the per-element arithmetic
 /// is the same). The price is compile time on a machine's first run: NVRTC compiles one kernel
-/// per chunk length with up to 32 × 7 bindings, ≈ 23–37 s more on the first update, less once
-/// CubeCL's cache holds them; at 0.3–0.8 ms per step that is repaid within ≈ 50,000–120,000
+/// per chunk length with up to 32 × 7 bindings: ≈ 5–60 s more before the first update on a
+/// cold machine (the most for FB-Transformer), less once CubeCL's cache holds them; at 0.3–0.8 ms per step that is repaid within ≈ 50,000–120,000
 /// steps of a 1M-step run. On WGPU they stay off by default: llvmpipe's 31 bindings leave
 /// little to save and the test suite would compile them. Without effect while [`enabled`] is
 /// off.
