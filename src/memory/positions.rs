@@ -250,11 +250,11 @@ pub fn check_fused<B: burn::tensor::backend::AutodiffBackend>(
         let first: Vec<i32> = (0..rows as i32).map(|r| (r * 37) % 1000 - 3).collect();
         let first = Tensor::<B, 1, Int>::from_ints(first.as_slice(), device);
         set_enabled(true);
-        if fused::<B::InnerBackend>(first.clone().inner(), len, d_model).is_err() {
+        // The kernel on `B` itself (under autodiff too), once: `Err` where it did not run.
+        let Ok(p) = fused::<B>(first.clone(), len, d_model) else {
             out.push(CheckReport::declined(&name, tol));
             continue;
-        }
-        let p = encoding(first.clone(), len, d_model)?;
+        };
         let tracked = p.is_require_grad();
         let fused = p.inner();
         let generic = encoding_generic(first.clone().inner(), len, d_model)?;
