@@ -462,3 +462,333 @@ fn traced_rollouts_record_the_episode_they_return() {
         }
     }
 }
+
+/// A tiny σ-reparameterised Transformer memory for the agents below (`d_input` = their width 16).
+fn tiny_transformer() -> MemoryConfig {
+    MemoryConfig::Transformer(
+        fpmem::memory::TransformerMemoryConfig::new()
+            .with_d_input(16)
+            .with_d_model(8)
+            .with_n_heads(2)
+            .with_d_ff(16)
+            .with_dropout_emb(0.0)
+            .with_dropout_ff(0.0),
+    )
+}
+
+/// The σ-reparameterised layers of `m` (their current estimates and weights).
+fn sigmas<M: Module<AB>>(m: &M) -> Vec<fpmem::memory::sigma_refresh::SigmaEstimate> {
+    fpmem::memory::sigma_refresh::sigma_estimates::<AB, M>(m)
+}
+
+/// Per layer of `now`: the relative gap `|σ̂ − ‖W‖₂| / ‖W‖₂` of its σ̂, and the gap of the σ̂
+/// its estimates at initialisation (`init`) would give with today's `W`.
+fn sigma_gaps(
+    now: &[fpmem::memory::sigma_refresh::SigmaEstimate],
+    init: &[fpmem::memory::sigma_refresh::SigmaEstimate],
+) -> Vec<(f32, f32)> {
+    now.iter()
+        .zip(init)
+        .map(|(e, e0)| {
+            let s = e.spectral_norm(500);
+            let stale = e.sigma_with(&e0.u, &e0.v);
+            ((e.sigma_hat - s).abs() / s, (stale - s).abs() / s)
+        })
+        .collect()
+}
+
+/// Trains FB, HILP and TD3 with a Transformer memory for a few dozen steps at a high learning
+/// rate (so that `W` moves) and checks that every σ-reparameterised layer's σ̂ still tracks the
+/// spectral norm of its current `W`: the agents refresh the power-iteration estimates once per
+/// update. Without the refresh σ̂ stays at its initial estimate and the gap grows to several
+/// percent.
+#[test]
+fn sigma_estimates_track_the_trained_weights_in_every_agent() {
+    let (ds, codec) = random_dataset("StatelessPendulumHard", 4, "sigma");
+    let device = Default::default();
+    let cfg = SamplerConfig::default().with_batch_size(16).with_window(4);
+    let mut sampler = WindowSampler::new(&ds, cfg, 0).unwrap();
+    let hcfg = SamplerConfig::default()
+        .with_batch_size(16)
+        .with_window(4)
+        .with_future_goals(fpmem::data::FutureGoals::AUTHORS);
+    let mut hsampler = WindowSampler::new(&ds, hcfg, 0).unwrap();
+    let (lr, steps, tol) = (3e-2, 40, 1e-2);
+
+    let mut fb_cfg = tiny_fb(&codec);
+    fb_cfg.memory = tiny_transformer();
+    let mut fb = fb_cfg
+        .with_lr_fb(lr)
+        .with_lr_actor(lr)
+        .init::<AB>(&device, 0)
+        .unwrap();
+    let mut hilp = fpmem::fp::hilp::HilpConfig::new(
+        codec.obs_width(),
+        codec.action_width(),
+        codec.obs_width(),
+        tiny_transformer(),
+    )
+    .with_d_latent(8)
+    .with_d_model(16)
+    .with_d_head(32)
+    .with_d_phi(16)
+    .with_lr_psi(lr)
+    .with_lr_actor(lr)
+    .init::<AB>(&device, 0)
+    .unwrap();
+    let mut td3 = fpmem::baselines::td3::Td3Config::new(
+        codec.obs_width(),
+        codec.action_width(),
+        tiny_transformer(),
+    )
+    .with_d_model(16)
+    .with_d_head(32)
+    .with_lr_critic(lr)
+    .with_lr_actor(lr)
+    .init::<AB>(&device, 0)
+    .unwrap();
+    let init = [
+        sigmas(fb.nets()),
+        sigmas(fb.actor().unwrap()),
+        sigmas(hilp.psi()),
+        sigmas(hilp.actor().unwrap()),
+        sigmas(td3.critic()),
+        sigmas(td3.actor().unwrap()),
+    ];
+    for _ in 0..steps {
+        let batch = codec
+            .encode_batch(&sampler.sample())
+            .into_tensors::<AB>(&device);
+        fb.update(&batch).unwrap();
+        td3.update(&batch).unwrap();
+        let hbatch = codec
+            .encode_batch(&hsampler.sample())
+            .into_tensors::<AB>(&device);
+        hilp.update(&hbatch).unwrap();
+    }
+    let now = [
+        ("FB: F", sigmas(fb.nets())),
+        ("FB: actor", sigmas(fb.actor().unwrap())),
+        ("HILP: psi", sigmas(hilp.psi())),
+        ("HILP: actor", sigmas(hilp.actor().unwrap())),
+        ("TD3: critic", sigmas(td3.critic())),
+        ("TD3: actor", sigmas(td3.actor().unwrap())),
+    ];
+    let mut worst_stale = 0.0f32;
+    for ((what, now), init) in now.iter().zip(&init) {
+        assert_eq!(now.len(), 4, "{what}: expected the block's four σ-layers");
+        for (layer, (gap, stale)) in sigma_gaps(now, init).into_iter().enumerate() {
+            eprintln!("{what} layer {layer}: σ̂ gap {gap:.2e}, stale {stale:.2e}");
+            assert!(gap < tol, "{what} layer {layer}: σ̂ is {gap:.2e} off ‖W‖₂");
+            worst_stale = worst_stale.max(stale);
+        }
+    }
+    // The check can fail: σ̂ from the estimates at initialisation is far off today's ‖W‖₂.
+    assert!(
+        worst_stale > 10.0 * tol,
+        "W hardly moved: stale gap {worst_stale:.2e}"
+    );
+}
+
+/// A codec that leaves the counting dataset's values as they are: one observation column and
+/// one action in [-1, 1] (scaled by 1).
+fn identity_codec() -> IoCodec {
+    IoCodec::new(&envs::EnvSpec {
+        name: "counting".into(),
+        observation_space: envs::ObservationSpace::Box {
+            low: vec![-1e9],
+            high: vec![1e9],
+        },
+        action_space: envs::ActionSpace::Continuous {
+            dim: 1,
+            low: vec![-1.0],
+            high: vec![1.0],
+        },
+        max_episode_steps: 100,
+        state_dim: 1,
+        tasks: vec!["default".into()],
+    })
+    .unwrap()
+}
+
+/// z-inference labels for a history-conditioned B: each row is the window of (o_k, a_k)
+/// tokens ending at the drawn observation (a_k the action taken at o_k, zero after the last
+/// observation), padded before the episode start, then the window's first episode step.
+#[test]
+fn goal_windows_for_z_inference_end_at_the_labelled_observation() {
+    use fpmem::data::Padding;
+    use fpmem::eval::zero_shot::{labelled_goal_windows_with, labelled_goals_with};
+    // o_k = k + 10 (k = 0..=6), a_k = k + 0.5 (k = 0..=5), the reward at row t is t.
+    let mut eb = EpisodeBuilder::new(1, &[10.0], &[0.0]);
+    for k in 1..=6 {
+        eb.push(
+            &[k as f32 - 0.5],
+            &[k as f32 + 10.0],
+            k as f32,
+            1.0,
+            &[k as f64],
+        )
+        .unwrap();
+    }
+    let ds = Dataset::from_episodes(vec![eb.finish().unwrap()]).unwrap();
+    let codec = identity_codec();
+    let len = 3;
+    for padding in [Padding::Zeros, Padding::RepeatFirst] {
+        let (rows, rewards) =
+            labelled_goal_windows_with(&ds, &codec, 40, 7, len, padding, |ep, t| {
+                Ok(ep.rewards()[t])
+            })
+            .unwrap();
+        // The same draws as the single-goal labels.
+        let (goals, same) =
+            labelled_goals_with(&ds, &codec, 40, 7, |ep, t| Ok(ep.rewards()[t])).unwrap();
+        assert_eq!(rewards, same);
+        let w = len * 2 + 1;
+        assert_eq!(rows.len(), 40 * w);
+        let mut seen_padding = false;
+        for (i, row) in rows.chunks(w).enumerate() {
+            let t = rewards[i] as i64; // the labelled observation's step
+            assert_eq!(goals[i], t as f32 + 10.0);
+            assert_eq!(row[w - 1], (t - len as i64 + 1) as f32, "first step");
+            for j in 0..len {
+                let k = t - (len - 1 - j) as i64;
+                let (o, a) = (row[2 * j], row[2 * j + 1]);
+                if k < 0 {
+                    seen_padding = true;
+                    let pad = if padding == Padding::Zeros { 0.0 } else { 10.0 };
+                    assert_eq!((o, a), (pad, 0.0), "padding token at k = {k}");
+                } else {
+                    assert_eq!(o, k as f32 + 10.0, "o_k");
+                    let want = if k < 6 { k as f32 + 0.5 } else { 0.0 };
+                    assert_eq!(a, want, "a_k at k = {k}");
+                }
+            }
+        }
+        assert!(seen_padding, "no window reached before the episode start");
+    }
+    assert!(
+        labelled_goal_windows_with(&ds, &codec, 4, 0, 0, Padding::Zeros, |_, _| Ok(0.0)).is_err()
+    );
+}
+
+/// A history-conditioned B reads the whole goal window — earlier tokens and the actions
+/// change B — the label-row layout gives the same B as the window, and an FB agent with it
+/// trains (B's memory core gets gradients) and infers z from label windows.
+#[test]
+fn history_conditioned_b_reads_goal_windows_and_trains_inside_fb() {
+    use fpmem::fp::nets::BNetConfig;
+    let device = Default::default();
+    let gru = |d: usize| {
+        MemoryConfig::Gru(
+            GruMemoryConfig::new()
+                .with_d_input(d)
+                .with_d_hidden(d)
+                .with_n_layers(1),
+        )
+    };
+    let b = BNetConfig::new(3)
+        .with_d_hidden(16)
+        .with_d_latent(8)
+        .with_memory(Some(gru(16)))
+        .with_d_action(2)
+        .init::<B>(&device)
+        .unwrap();
+    assert!(b.is_recurrent());
+    let x = Tensor::<B, 3>::random([4, 5, 5], burn::tensor::Distribution::Default, &device);
+    let first = Tensor::<B, 1, burn::tensor::Int>::from_ints([0, 1, -2, 7], &device);
+    let y = b.forward_window(x.clone(), first.clone()).unwrap();
+    let norms = vec2(y.clone().square().sum_dim(1));
+    assert!(norms.iter().all(|n| (n - 8.0).abs() < 1e-3), "{norms:?}");
+    // An earlier goal, and an action, change B.
+    let bump = |t: usize, c: usize| {
+        let mut v: Vec<f32> = x.clone().into_data().into_vec().unwrap();
+        v[t * 5 + c] += 1.0; // row 0, token t, column c
+        Tensor::<B, 3>::from_data(TensorData::new(v, [4, 5, 5]), &device)
+    };
+    for (t, c, what) in [(0, 0, "the oldest goal"), (2, 4, "an action")] {
+        let moved = (b.forward_window(bump(t, c), first.clone()).unwrap() - y.clone())
+            .slice([0..1, 0..8])
+            .abs()
+            .max()
+            .into_scalar();
+        assert!(moved > 1e-5, "{what} did not change B");
+    }
+    // Label rows: the flattened window, then its first step.
+    let rows = Tensor::cat(
+        vec![
+            x.clone().reshape([4, 25]),
+            first.clone().float().reshape([4, 1]),
+        ],
+        1,
+    );
+    let from_rows = b.forward_rows(rows.clone()).unwrap();
+    assert!((from_rows - y).abs().max().into_scalar() < 1e-6);
+    assert!(b.forward_rows(rows.slice([0..4, 0..25])).is_err());
+
+    // Inside FB: B's window comes from the sampled windows.
+    let (ds, codec) = random_dataset("StatelessPendulumHard", 4, "history-b");
+    let mut agent = tiny_fb(&codec)
+        .with_b_window(Some(3))
+        .with_b_memory(Some(gru(16)))
+        .init::<AB>(&device, 0)
+        .unwrap();
+    // B's parameters in traversal order: Pre and the output layer, then the memory core (the
+    // count of the first two is that of a plain B with the same input width).
+    let plain = fpmem::fp::checkpoint::flat_parameters(
+        &BNetConfig::new(codec.obs_width() + codec.action_width())
+            .with_d_hidden(16)
+            .with_d_latent(8)
+            .init::<B>(&device)
+            .unwrap(),
+    )
+    .len();
+    let core_params = |a: &fpmem::fp::fb::Fb<AB>| {
+        fpmem::fp::checkpoint::flat_parameters(&a.nets().b)[plain..].to_vec()
+    };
+    let before = core_params(&agent);
+    let cfg = SamplerConfig::default().with_batch_size(8).with_window(4);
+    let mut sampler = WindowSampler::new(&ds, cfg, 0).unwrap();
+    for _ in 0..3 {
+        let batch = codec
+            .encode_batch(&sampler.sample())
+            .into_tensors::<AB>(&device);
+        let m = agent.update(&batch).unwrap().values();
+        assert!(m.iter().all(|m| m.1.is_finite()));
+    }
+    let after = core_params(&agent);
+    assert!(!before.is_empty() && before.len() == after.len());
+    assert!(
+        before.iter().zip(&after).any(|(a, b)| a != b),
+        "B's memory core did not train"
+    );
+    assert_eq!(agent.goal_window(), Some(3));
+    let (rows, rewards) = fpmem::eval::zero_shot::labelled_goal_windows_with(
+        &ds,
+        &codec,
+        50,
+        1,
+        3,
+        fpmem::data::Padding::Zeros,
+        |ep, t| Ok(ep.rewards()[t]),
+    )
+    .unwrap();
+    let w = rows.len() / 50;
+    let goals = Tensor::<B, 2>::from_data(TensorData::new(rows, [50, w]), &device);
+    let r = Tensor::<B, 2>::from_data(TensorData::new(rewards, [50, 1]), &device);
+    let z = agent.infer_z(goals.clone(), r.clone()).unwrap();
+    assert!((z.square().sum().into_scalar() - 8.0).abs() < 1e-3);
+    // Single goals are refused (wrong width), and so is goal-reaching z = B(goal).
+    let single = goals.slice([0..50, 0..codec.obs_width()]);
+    assert!(matches!(
+        agent.infer_z(single.clone(), r),
+        Err(fpmem::Error::Shape { .. })
+    ));
+    assert!(
+        agent
+            .goal_z(
+                single.clone().slice([0..1, 0..codec.obs_width()]),
+                single.slice([0..1, 0..codec.obs_width()])
+            )
+            .is_err()
+    );
+}

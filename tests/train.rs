@@ -356,3 +356,88 @@ fn evaluation_grid_scores_every_task_at_every_dynamics() {
         Err(Error::InvalidConfig(_))
     ));
 }
+
+/// HILP's per-domain settings: the authors' γ_φ = 0.96 on walker and the Q-form ψ loss on
+/// quadruped reach the agent's configuration; other domains keep 0.98 and the feature loss; a
+/// `[hilp]` table overrides both on any domain and bad values are refused.
+#[test]
+fn hilp_takes_the_authors_per_domain_settings_unless_the_config_overrides_them() {
+    let w = train::Widths {
+        obs: 3,
+        action: 1,
+        discrete: None,
+    };
+    let of = |env: &str, toml: &str| {
+        let mut base = TrainConfig::preset("tiny").unwrap();
+        base.env = env.into();
+        let cfg = TrainConfig::from_toml_str(toml, &base).unwrap();
+        let h = train::hilp_config(&cfg, w);
+        (h.gamma_phi, h.q_loss)
+    };
+    assert_eq!(of("walker-occluded", ""), (0.96, false));
+    assert_eq!(of("walker", ""), (0.96, false));
+    assert_eq!(of("quadruped-occluded", ""), (0.98, true));
+    assert_eq!(of("cheetah-occluded", ""), (0.98, false));
+    assert_eq!(of("point_mass_maze-occluded", ""), (0.98, false));
+    assert_eq!(of("StatelessPendulumHard", ""), (0.98, false));
+    let over = "[hilp]\ngamma_phi = 0.9\npsi_loss = \"features\"\n";
+    assert_eq!(of("walker-occluded", over), (0.9, false));
+    assert_eq!(of("quadruped", over), (0.9, false));
+    assert_eq!(of("cheetah", "[hilp]\npsi_loss = \"q\"\n"), (0.98, true));
+    let base = TrainConfig::preset("tiny").unwrap();
+    for bad in [
+        "[hilp]\ngamma_phi = 1.0\n",
+        "[hilp]\npsi_loss = \"huber\"\n",
+        "[hilp]\ngamma = 0.9\n",
+    ] {
+        assert!(
+            matches!(
+                TrainConfig::from_toml_str(bad, &base),
+                Err(Error::InvalidConfig(_))
+            ),
+            "{bad:?} was accepted"
+        );
+    }
+}
+
+/// `recurrent_b = true` trains FB with a history-conditioned B end to end: the run evaluates
+/// (z inferred from reward-labelled goal windows) and its checkpoint resumes; the option is
+/// refused for other agents and for a goal window longer than the training window.
+#[test]
+fn a_history_conditioned_b_trains_evaluates_and_resumes() {
+    let _guard = serial();
+    let dir = tempdir("recurrent-b");
+    let mut cfg = micro("StatelessPendulumHard");
+    cfg.recurrent_b = true;
+    cfg.b_window = 3;
+    let device = Default::default();
+    let s = train::run::<AB>(&cfg, &dir, &device).unwrap();
+    assert_eq!(
+        s.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
+        vec![0, 20, 40]
+    );
+    assert!(s.evals.iter().all(|e| e.iqm.is_finite()));
+    let written = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(written.contains("recurrent_b = true"), "{written}");
+    let mut longer = cfg.clone();
+    longer.steps = 60;
+    std::fs::write(dir.join("config.toml"), toml::to_string(&longer).unwrap()).unwrap();
+    let resumed = train::resume::<AB>(&dir, &device).unwrap();
+    assert_eq!(resumed.evals.last().map(|e| e.step), Some(60));
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let base = TrainConfig::preset("tiny").unwrap();
+    for bad in [
+        "recurrent_b = true\nagent = \"hilp\"\n",
+        "recurrent_b = true\nb_window = 9\n", // the tiny preset's window is 8
+        "recurrent_b = true\nb_window = 0\n",
+    ] {
+        assert!(
+            matches!(
+                TrainConfig::from_toml_str(bad, &base),
+                Err(Error::InvalidConfig(_))
+            ),
+            "{bad:?} was accepted"
+        );
+    }
+}

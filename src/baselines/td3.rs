@@ -53,6 +53,7 @@ use crate::fp::fb::{last, pairs, shift_in, shifted_prefix};
 use crate::fp::nets::{Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use crate::fp::polyak::polyak;
 use crate::fp::{Agent, Metrics, Policy, checkpoint};
+use crate::memory::sigma_refresh::refresh_sigma;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::optim::Adam;
 use crate::profile;
@@ -412,6 +413,25 @@ impl<B: AutodiffBackend> Td3<B> {
         &self.config
     }
 
+    /// The online critic.
+    pub fn critic(&self) -> &Td3Critic<B> {
+        &self.critic
+    }
+
+    /// The online actor (`None` for discrete actions).
+    pub fn actor(&self) -> Option<&Td3Actor<B>> {
+        self.actor.as_ref()
+    }
+
+    /// One power-iteration step of every σ-reparameterised layer (the Transformer memory's
+    /// spectral-norm estimates σ̂) in the trained networks and their targets, before this
+    /// update's forward passes ([`refresh_sigma`]); the other memories are left as they are.
+    fn refresh_sigma(&mut self) {
+        self.critic = refresh_sigma(self.critic.clone());
+        self.target = refresh_sigma(self.target.clone());
+        self.actor = self.actor.take().map(refresh_sigma);
+    }
+
     /// Number of updates made so far (not restored by [`Agent::load`]).
     pub fn updates(&self) -> u64 {
         self.updates
@@ -455,6 +475,7 @@ impl<B: AutodiffBackend> Td3<B> {
     /// One learning step on an encoded batch (module docs); see [`Agent::update`].
     fn update_step(&mut self, batch: &TensorBatch<B>) -> Result<Metrics<B::InnerBackend>> {
         self.check_batch(batch)?;
+        self.refresh_sigma();
         let (discrete, na) = (self.config.discrete_actions, self.config.action_dim);
         let (noise, clip) = (self.config.policy_noise, self.config.noise_clip);
         let [n, l, _] = batch.observations.dims();

@@ -12,7 +12,7 @@ use super::CliResult;
 use super::backend::BackendKind;
 use super::collect::{CollectPolicy, collect_rnd};
 use crate::explore::{self, RandomExplorer, RndConfig};
-use crate::report::exorl::Selection;
+use crate::report::exorl::{Selection, TaskAggregate};
 use crate::train::TrainConfig;
 use crate::train::exorl::{DatasetNeed, DynamicsExperiment, EnvironmentExperiment};
 use crate::train::sweep::{self, GridRun, Method, RunOutcome};
@@ -111,6 +111,10 @@ pub struct ExorlArgs {
     /// step, the best on the training Ks).
     #[arg(long, value_enum, default_value_t = SelectionArg::PerDynamics)]
     pub selection: SelectionArg,
+    /// A checkpoint's all-task score, for the selection and the all-task rows: `mean` over the
+    /// domain's tasks (the authors' code) or `iqm` (the paper's all-task IQM).
+    #[arg(long, value_enum, default_value_t = TaskAggregateArg::Mean)]
+    pub task_aggregate: TaskAggregateArg,
     /// Runs trained in parallel.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
@@ -126,6 +130,24 @@ pub enum SelectionArg {
     PerDynamics,
     /// One step, the best on the training Ks.
     TrainDynamics,
+}
+
+/// `--task-aggregate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TaskAggregateArg {
+    /// The mean over the domain's tasks (the authors' code).
+    Mean,
+    /// The interquartile mean over the domain's tasks (the paper).
+    Iqm,
+}
+
+impl From<TaskAggregateArg> for TaskAggregate {
+    fn from(a: TaskAggregateArg) -> Self {
+        match a {
+            TaskAggregateArg::Mean => TaskAggregate::Mean,
+            TaskAggregateArg::Iqm => TaskAggregate::Iqm,
+        }
+    }
 }
 
 impl From<SelectionArg> for Selection {
@@ -498,7 +520,7 @@ fn exorl_report(
     stem: &str,
     title: &str,
     train: &[f64],
-    selection: Selection,
+    (selection, agg): (Selection, TaskAggregate),
 ) -> CliResult {
     let dirs: Vec<PathBuf> = runs
         .iter()
@@ -517,6 +539,7 @@ fn exorl_report(
         title,
         train,
         selection,
+        agg,
         None,
     )?;
     println!("{}", files.report.to_markdown()?);
@@ -626,6 +649,7 @@ fn run_exorl(
         &|r| r.dir.display().to_string(),
         &|iqm| format!("best own-task IQM {iqm:.1}"),
     )?;
-    exorl_report(runs, out, stem, title, train, c.selection.into())?;
+    let rule = (c.selection.into(), c.task_aggregate.into());
+    exorl_report(runs, out, stem, title, train, rule)?;
     Ok(if failed == 0 { 0 } else { 1 })
 }

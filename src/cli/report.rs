@@ -36,6 +36,10 @@ pub struct ReportArgs {
     /// ExORL runs: checkpoint selection.
     #[arg(long, value_enum, default_value_t = super::experiment::SelectionArg::PerDynamics)]
     pub selection: super::experiment::SelectionArg,
+    /// ExORL runs: a checkpoint's all-task score, `mean` over tasks (the authors' code) or `iqm`
+    /// (the paper).
+    #[arg(long, value_enum, default_value_t = super::experiment::TaskAggregateArg::Mean)]
+    pub task_aggregate: super::experiment::TaskAggregateArg,
 }
 
 /// Runs `fpmem report`: writes the files, prints the markdown table on stdout and notes on
@@ -99,6 +103,7 @@ pub fn run(args: ReportArgs) -> CliResult {
             &args.exorl_title,
             &train,
             args.selection.into(),
+            args.task_aggregate.into(),
             args.exorl_max_step,
         )?;
         eprintln!(

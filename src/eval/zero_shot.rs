@@ -40,6 +40,69 @@ pub fn labelled_goals_with(
     seed: u64,
     mut reward: impl FnMut(&crate::data::Episode, usize) -> Result<f32>,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
+    let mut goals = Vec::with_capacity(n * codec.obs_width());
+    let mut rewards = Vec::with_capacity(n);
+    for (e, t) in label_draws(ds, n, seed)? {
+        let ep = &ds.episodes()[e];
+        codec.encode_obs_into(ep.observation(t), &mut goals);
+        rewards.push(reward(ep, t)?);
+    }
+    Ok((goals, rewards))
+}
+
+/// [`labelled_goals_with`]'s draws as goal *windows*, for a history-conditioned B
+/// ([`crate::fp::Agent::goal_window`]): row `i` is the window of the `len` tokens
+/// `(o_k, a_k)`, `k = t − len + 1 ..= t`, ending at the drawn observation `o_t` — encoded as the
+/// training windows are (`a_k` the dataset's action taken at `o_k`, zero past the episode's last
+/// observation; tokens before the episode start padded by `padding`, their actions zero) and
+/// flattened oldest first — followed by the episode step of its first token, `t − len + 1`.
+/// Returns `[n, len·(n_o + n_a) + 1]` row-major and the rewards `[n]`.
+///
+/// # Errors
+/// [`Error::InvalidConfig`] for `len = 0` or a dataset without transitions; `reward`'s errors.
+pub fn labelled_goal_windows_with(
+    ds: &Dataset,
+    codec: &IoCodec,
+    n: usize,
+    seed: u64,
+    len: usize,
+    padding: crate::data::Padding,
+    mut reward: impl FnMut(&crate::data::Episode, usize) -> Result<f32>,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    if len == 0 {
+        return Err(Error::InvalidConfig(
+            "goal windows need a length ≥ 1".into(),
+        ));
+    }
+    let (raw_obs, raw_act) = (vec![0.0; ds.obs_dim()], vec![0.0; ds.action_dim()]);
+    let width = len * (codec.obs_width() + codec.action_width()) + 1;
+    let mut rows = Vec::with_capacity(n * width);
+    let mut rewards = Vec::with_capacity(n);
+    for (e, t) in label_draws(ds, n, seed)? {
+        let ep = &ds.episodes()[e];
+        let first = t as i64 + 1 - len as i64;
+        for k in first..=t as i64 {
+            let obs = match (k < 0, padding) {
+                (false, _) => ep.observation(k as usize),
+                (true, crate::data::Padding::RepeatFirst) => ep.observation(0),
+                (true, crate::data::Padding::Zeros) => &raw_obs,
+            };
+            codec.encode_obs_into(obs, &mut rows);
+            // a_k = action[k + 1], stored for k + 1 ≤ T (the episode's last row).
+            let act = match usize::try_from(k + 1) {
+                Ok(j) if k >= 0 && j < ep.rows() => ep.action(j),
+                _ => &raw_act,
+            };
+            codec.encode_action_into(act, k < 0, &mut rows);
+        }
+        rows.push(first as f32);
+        rewards.push(reward(ep, t)?);
+    }
+    Ok((rows, rewards))
+}
+
+/// `n` (episode, observation row `t ≥ 1`) pairs drawn uniformly over the dataset's transitions.
+fn label_draws(ds: &Dataset, n: usize, seed: u64) -> Result<Vec<(usize, usize)>> {
     let total = ds.num_transitions();
     if total == 0 {
         return Err(Error::InvalidConfig(
@@ -54,18 +117,14 @@ pub fn labelled_goals_with(
         cum.push(acc);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut goals = Vec::with_capacity(n * codec.obs_width());
-    let mut rewards = Vec::with_capacity(n);
-    for _ in 0..n {
-        let k = rng.random_range(0..total);
-        let e = cum.partition_point(|&c| c <= k);
-        let start = if e == 0 { 0 } else { cum[e - 1] };
-        let t = k - start + 1;
-        let ep = &ds.episodes()[e];
-        codec.encode_obs_into(ep.observation(t), &mut goals);
-        rewards.push(reward(ep, t)?);
-    }
-    Ok((goals, rewards))
+    Ok((0..n)
+        .map(|_| {
+            let k = rng.random_range(0..total);
+            let e = cum.partition_point(|&c| c <= k);
+            let start = if e == 0 { 0 } else { cum[e - 1] };
+            (e, k - start + 1)
+        })
+        .collect())
 }
 
 /// One step of a traced rollout ([`rollout_traced`]), in environment units.

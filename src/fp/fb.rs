@@ -34,6 +34,7 @@ use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_s
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
+use crate::memory::sigma_refresh::refresh_sigma;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::optim::Adam;
 use crate::profile;
@@ -100,6 +101,75 @@ pub struct FbConfig {
     /// Boltzmann temperature of the discrete target (§11).
     #[config(default = 100.0)]
     pub boltzmann_temperature: f64,
+    /// A history-conditioned B (the authors' later code; the paper's text writes B(o_{t−L:t})):
+    /// the length `L_B` of the goal windows B reads — the newest `L_B` (observation, action)
+    /// tokens of the sampled window, ending at the goal, the action being the dataset's at each
+    /// observation — with the memory core `b_memory`. `None` (default): B of the single next
+    /// observation, as in the paper's experiments. Needs goals = whole observations.
+    #[config(default = "None")]
+    pub b_window: Option<usize>,
+    /// The memory core of a history-conditioned B (input width `d_backward`); required with
+    /// `b_window`, ignored without.
+    #[config(default = "None")]
+    pub b_memory: Option<MemoryConfig>,
+}
+
+/// B's input for the rows of a batch: the goals themselves (`[N, n_g]`), or for a
+/// history-conditioned B the goal windows ending at them (`[N, L_B, n_o + n_a]` tokens and the
+/// episode step of each window's first token, `[N]`).
+#[derive(Debug, Clone)]
+pub(crate) enum GoalInput<B: Backend> {
+    /// `[N, n_g]`.
+    Goals(Tensor<B, 2>),
+    /// `([N, L_B, n_o + n_a], [N])`.
+    Windows(Tensor<B, 3>, Tensor<B, 1, Int>),
+}
+
+impl<B: Backend> GoalInput<B> {
+    /// The newest `len` tokens `(o_k, a_k)` of `pairs(o, a)` with `o, a` the window of episode
+    /// position `pos` (`[N]`, the step after the window's last token, as the sampler's
+    /// `positions`): goals for a history-conditioned B.
+    fn windows(o: Tensor<B, 3>, a: Tensor<B, 3>, pos: Tensor<B, 1, Int>, len: usize) -> Self {
+        let [n, l, _] = o.dims();
+        let x = pairs(o, a);
+        GoalInput::Windows(x.slice([0..n, l - len..l]), pos.sub_scalar(len as i64))
+    }
+
+    /// B of these goals, `[N, d]`.
+    fn through(self, b: &BNet<B>) -> Result<Tensor<B, 2>> {
+        match self {
+            GoalInput::Goals(g) => Ok(b.forward(g)),
+            GoalInput::Windows(x, first) => b.forward_window(x, first),
+        }
+    }
+
+    /// Number of rows `N`.
+    fn rows(&self) -> usize {
+        match self {
+            GoalInput::Goals(g) => g.dims()[0],
+            GoalInput::Windows(_, first) => first.dims()[0],
+        }
+    }
+
+    /// The rows `idx: [M]`.
+    fn select(self, idx: Tensor<B, 1, Int>) -> Self {
+        match self {
+            GoalInput::Goals(g) => GoalInput::Goals(g.select(0, idx)),
+            GoalInput::Windows(x, first) => {
+                GoalInput::Windows(x.select(0, idx.clone()), first.select(0, idx))
+            }
+        }
+    }
+}
+
+impl<B: AutodiffBackend> GoalInput<B> {
+    /// The same goals on the inner backend (no gradient).
+    fn inner(self) -> GoalInput<B::InnerBackend> {
+        match self {
+            GoalInput::Goals(g) => GoalInput::Goals(g.inner()),
+            GoalInput::Windows(x, first) => GoalInput::Windows(x.inner(), first.inner()),
+        }
+    }
 }
 
 /// The forward map: a shared history encoder and two heads.
@@ -292,6 +362,20 @@ impl FbConfig {
         if !(self.lr_fb > 0.0 && self.lr_actor > 0.0) {
             return bad("learning rates must be > 0".into());
         }
+        match (self.b_window, &self.b_memory) {
+            (Some(0), _) => return bad("b_window must be ≥ 1".into()),
+            (Some(_), None) => {
+                return bad("a history-conditioned B (b_window) needs b_memory".into());
+            }
+            (Some(_), Some(_)) if self.goal_dim != self.obs_dim => {
+                return bad(format!(
+                    "a history-conditioned B reads observation windows: goal width {} must \
+                     equal the observation width {}",
+                    self.goal_dim, self.obs_dim
+                ));
+            }
+            _ => {}
+        }
         Ok(())
     }
 
@@ -314,10 +398,15 @@ impl FbConfig {
     pub fn init<B: AutodiffBackend>(&self, device: &B::Device, seed: u64) -> Result<Fb<B>> {
         self.check()?;
         let f = self.shape().forward_net(device)?;
-        let b = BNetConfig::new(self.goal_dim)
+        let mut b = BNetConfig::new(self.goal_dim)
             .with_d_hidden(self.d_backward)
-            .with_d_latent(self.d_latent)
-            .init(device);
+            .with_d_latent(self.d_latent);
+        if self.b_window.is_some() {
+            b = b
+                .with_memory(self.b_memory.clone())
+                .with_d_action(self.action_dim);
+        }
+        let b = b.init(device)?;
         let nets = FbNets { f, b };
         let actor = match self.discrete_actions {
             Some(_) => None,
@@ -391,26 +480,81 @@ impl<B: AutodiffBackend> Fb<B> {
         &self.config
     }
 
+    /// The online F and B.
+    pub fn nets(&self) -> &FbNets<B> {
+        &self.nets
+    }
+
+    /// The online actor (`None` for discrete actions).
+    pub fn actor(&self) -> Option<&ActorNet<B>> {
+        self.actor.as_ref()
+    }
+
+    /// One power-iteration step of every σ-reparameterised layer (the Transformer memory's
+    /// spectral-norm estimates σ̂) in the trained networks and their targets, before this
+    /// update's forward passes ([`refresh_sigma`]); the other memories are left as they are.
+    fn refresh_sigma(&mut self) {
+        self.nets = refresh_sigma(self.nets.clone());
+        self.target = refresh_sigma(self.target.clone());
+        self.actor = self.actor.take().map(refresh_sigma);
+    }
+
     /// Samples the task vectors of an update (§5.1): uniform on the sphere of radius √d, and
     /// with probability `z_mix_ratio` replaced by `B(g_perm(i))` of the current goals (no
     /// gradient). Returns `[N, d]` on the inner backend.
-    fn sample_z(&mut self, goals: Tensor<B::InnerBackend, 2>) -> Tensor<B::InnerBackend, 2> {
-        let [n, _] = goals.dims();
+    fn sample_z(
+        &mut self,
+        goals: GoalInput<B::InnerBackend>,
+    ) -> Result<Tensor<B::InnerBackend, 2>> {
+        let n = goals.rows();
         let d = self.config.d_latent;
-        let dev = goals.device();
+        let dev = self.device.clone();
         let gauss =
             Tensor::<B::InnerBackend, 2>::random([n, d], Distribution::Normal(0.0, 1.0), &dev);
         let z = sphere_normalize(gauss);
         if self.config.z_mix_ratio <= 0.0 {
-            return z;
+            return Ok(z);
         }
         let mut perm: Vec<i64> = (0..n as i64).collect();
         perm.shuffle(&mut self.rng);
         let perm = Tensor::<B::InnerBackend, 1, Int>::from_data(TensorData::new(perm, [n]), &dev);
-        let b = self.nets.b.valid().forward(goals.select(0, perm));
+        let b = goals.select(perm).through(&self.nets.b.valid())?;
         let u = Tensor::<B::InnerBackend, 2>::random([n, 1], Distribution::Default, &dev);
         let mask = u.lower_elem(self.config.z_mix_ratio).expand([n, d]);
-        z.mask_where(mask, b)
+        Ok(z.mask_where(mask, b))
+    }
+
+    /// B's inputs for a batch: the current goals `g_t` (z sampling, §5.1) and the next goals
+    /// `g_{t+1}` (the loss) — for a history-conditioned B the goal windows ending at them, the
+    /// newest `L_B` tokens of `pairs(O_t, A_t)` and of `pairs(O_{t+1}, A_{t+1})` (the dataset's
+    /// actions, so each goal is paired with the action taken at it).
+    fn goal_inputs(&self, batch: &UpdateBatch<B>) -> Result<(GoalInput<B>, GoalInput<B>)> {
+        let Some(len) = self.config.b_window else {
+            return Ok((
+                GoalInput::Goals(batch.goals.clone()),
+                GoalInput::Goals(batch.next_goals.clone()),
+            ));
+        };
+        let l = batch.observations.dims()[1];
+        if len > l {
+            return Err(Error::InvalidConfig(format!(
+                "the history-conditioned B's window {len} is longer than the sampled window {l}"
+            )));
+        }
+        Ok((
+            GoalInput::windows(
+                batch.observations.clone(),
+                batch.actions.clone(),
+                batch.positions.clone(),
+                len,
+            ),
+            GoalInput::windows(
+                batch.next_observations.clone(),
+                batch.next_actions.clone(),
+                batch.next_positions.clone(),
+                len,
+            ),
+        ))
     }
 
     /// One learning step on an encoded batch (§5.3); see [`Agent::update`].
@@ -433,9 +577,11 @@ impl<B: AutodiffBackend> Fb<B> {
                 ),
             });
         }
+        self.refresh_sigma();
         let first = batch.positions.clone().sub_scalar(l as i64);
         let first_next = batch.next_positions.clone().sub_scalar(l as i64);
-        let z_in = self.sample_z(batch.goals.clone().inner());
+        let (goals, next_goals) = self.goal_inputs(batch)?;
+        let z_in = self.sample_z(goals.inner())?;
         let z = Tensor::<B, 2>::from_inner(z_in.clone());
 
         // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
@@ -496,7 +642,7 @@ impl<B: AutodiffBackend> Fb<B> {
                 (avg(f1), avg(f2))
             }
         };
-        let b_bar = target.b.forward(batch.next_goals.clone().inner());
+        let b_bar = next_goals.clone().inner().through(&target.b)?;
         let m_bar = crate::matmul::matmul(f1_bar, b_bar.clone().transpose())
             .min_pair(crate::matmul::matmul(f2_bar, b_bar.transpose()));
         let m_bar = Tensor::<B, 2>::from_inner(m_bar);
@@ -511,7 +657,7 @@ impl<B: AutodiffBackend> Fb<B> {
             last(batch.observations.clone()),
             z.clone(),
         )?;
-        let b = self.nets.b.forward(batch.next_goals.clone());
+        let b = next_goals.through(&self.nets.b)?;
         let means = match &self.means {
             Some(m) if m.size() == n => m.clone(),
             _ => self.means.insert(SquareMeans::new(n, &self.device)).clone(),
@@ -592,6 +738,10 @@ impl<B: AutodiffBackend> Agent<B> for Fb<B> {
         self.infer_z(goals, rewards).map(Some)
     }
 
+    fn goal_window(&self) -> Option<usize> {
+        self.config.b_window
+    }
+
     fn save(&self, dir: &std::path::Path) -> Result<()> {
         self.save_nets(dir)
     }
@@ -619,19 +769,20 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
     }
 
     /// FB z-inference from reward-labelled goals (§8): `z = √d·normalise(mean_i r_i·B(g_i))`.
+    /// A history-conditioned B takes goal-window rows (`[n, L_B·(n_o + n_a) + 1]`,
+    /// [`BNet::forward_rows`]).
     fn infer_z(
         &self,
         goals: Tensor<B::InnerBackend, 2>,
         rewards: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
-        check_labels(
-            &goals,
-            Some(&rewards),
-            self.config.goal_dim,
-            "FB z-inference",
-        )?;
-        let b = self.nets.b.valid().forward(goals);
-        Ok(fb_infer_z(b, rewards))
+        let b = self.nets.b.valid();
+        let width = match self.config.b_window {
+            None => self.config.goal_dim,
+            Some(len) => len * (self.config.obs_dim + self.config.action_dim) + 1,
+        };
+        check_labels(&goals, Some(&rewards), width, "FB z-inference")?;
+        Ok(fb_infer_z(b.forward_rows(goals)?, rewards))
     }
 
     /// z for reaching a goal: `z = B(goal)` (already of radius √d); `current` is not used.
@@ -641,6 +792,13 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
         _current: Tensor<B::InnerBackend, 2>,
     ) -> Result<Tensor<B::InnerBackend, 2>> {
         check_labels(&goal, None, self.config.goal_dim, "FB goal-reaching")?;
+        if self.config.b_window.is_some() {
+            return Err(Error::InvalidConfig(
+                "goal-reaching z = B(goal) needs B of the single goal; this FB's B reads goal \
+                 windows (b_window): infer z from reward-labelled windows instead"
+                    .into(),
+            ));
+        }
         Ok(self.nets.b.valid().forward(goal))
     }
 }

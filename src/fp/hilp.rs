@@ -50,6 +50,7 @@ use super::nets::{PhiNet, PhiNetConfig, smoothed_sample};
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
+use crate::memory::sigma_refresh::refresh_sigma;
 use crate::memory::{AnyState, MemoryConfig};
 use crate::optim::Adam;
 use crate::{Error, Result};
@@ -273,6 +274,25 @@ impl<B: AutodiffBackend> Hilp<B> {
         &self.config
     }
 
+    /// The online successor-feature net ψ.
+    pub fn psi(&self) -> &ForwardNet<B> {
+        &self.psi
+    }
+
+    /// The online actor (`None` for discrete actions).
+    pub fn actor(&self) -> Option<&ActorNet<B>> {
+        self.actor.as_ref()
+    }
+
+    /// One power-iteration step of every σ-reparameterised layer (the Transformer memory's
+    /// spectral-norm estimates σ̂) in the trained networks and their targets, before this
+    /// update's forward passes ([`refresh_sigma`]); the other memories are left as they are.
+    fn refresh_sigma(&mut self) {
+        self.psi = refresh_sigma(self.psi.clone());
+        self.psi_target = refresh_sigma(self.psi_target.clone());
+        self.actor = self.actor.take().map(refresh_sigma);
+    }
+
     /// The feature `ϕ(g) = φ1(g) − running_mean` without gradient: `g: [n, n_g] → [n, d]`.
     pub fn features(&self, g: Tensor<B::InnerBackend, 2>) -> Tensor<B::InnerBackend, 2> {
         self.phi.phi1.valid().forward(g) - self.phi_mean.value().unsqueeze::<2>()
@@ -418,6 +438,7 @@ impl<B: AutodiffBackend> Hilp<B> {
     /// One learning step on an encoded batch (see the module docs); see [`Agent::update`].
     fn update_step(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
         self.check_batch(batch)?;
+        self.refresh_sigma();
         let future = batch
             .future_goals
             .clone()

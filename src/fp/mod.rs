@@ -120,6 +120,14 @@ pub trait Agent<B: AutodiffBackend> {
         rewards: Tensor<B::InnerBackend, 2>,
     ) -> Result<Option<Tensor<B::InnerBackend, 2>>>;
 
+    /// `Some(L_B)` when [`task_z`](Self::task_z) reads goal *windows* of `L_B` tokens instead of
+    /// single goals (FB with a history-conditioned B): each label row is then the window's
+    /// encoded (observation, action) tokens, oldest first, followed by the episode step of its
+    /// first token ([`crate::eval::zero_shot::labelled_goal_windows_with`]). Default `None`.
+    fn goal_window(&self) -> Option<usize> {
+        None
+    }
+
     /// Writes every network (and the state needed to resume) into `dir`, each file atomically.
     ///
     /// # Errors

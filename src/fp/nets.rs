@@ -10,10 +10,11 @@ use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::tanh;
 use burn::tensor::backend::Backend;
-use burn::tensor::{Distribution, Tensor};
+use burn::tensor::{Distribution, Int, Tensor};
 
 use super::ln_tanh::linear_ln_tanh;
 use super::losses::sphere_normalize;
+use crate::memory::{AnyMemory, MemoryConfig, MemoryModel};
 use crate::optim::AdamConfig;
 
 /// `Pre(in → w)`: Linear(in, w) → LayerNorm(w) → tanh → Linear(w, w) → ReLU — the paper's
@@ -49,6 +50,11 @@ impl PreConfig {
 }
 
 impl<B: Backend> Pre<B> {
+    /// Input width.
+    pub fn input_width(&self) -> usize {
+        self.l1.weight.dims()[0]
+    }
+
     /// `[..., in] → [..., w]`.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
         linear_relu(&self.l2, linear_ln_tanh(&self.l1, &self.norm, x))
@@ -100,11 +106,19 @@ impl<B: Backend> Head<B> {
 
 /// `BNet(n_g → d)`: Linear(n_g, w) → LayerNorm → tanh → Linear(w, w) → ReLU → Linear(w, d),
 /// then `B = √d · x / ‖x‖₂` (radius √d; `eps = 1e-12` as PyTorch's `F.normalize`).
+///
+/// With a memory core (`BNetConfig::memory`, the history-conditioned B of the authors' later
+/// code) B reads a goal *window* of `L_B` (goal, action) tokens ending at the goal — the action
+/// is the one the dataset took at each goal — instead of the goal alone:
+/// `B(g_{k−L_B+1..k}, a_{k−L_B+1..k}) = √d · normalise(ReLU(Linear(w → d)(core(Pre(tokens))_last)))`
+/// ([`forward_window`](Self::forward_window)).
 #[derive(Module, Debug)]
 pub struct BNet<B: Backend> {
     pre: Pre<B>,
     out: Linear<B>,
     d: usize,
+    /// The memory core of a history-conditioned B (`None`: B of the goal alone).
+    core: Option<AnyMemory<B>>,
 }
 
 /// Config of [`BNet`].
@@ -118,30 +132,114 @@ pub struct BNetConfig {
     /// Latent dimension `d`; the paper: 50.
     #[config(default = 50)]
     pub d_latent: usize,
+    /// A memory core over goal windows (its input width must be `d_hidden`); `None` (default):
+    /// B of the single goal, as in the paper.
+    #[config(default = "None")]
+    pub memory: Option<MemoryConfig>,
+    /// Action width `n_a` of a goal window's tokens (used only with `memory`).
+    #[config(default = 0)]
+    pub d_action: usize,
 }
 
 impl BNetConfig {
     /// Builds the module.
-    pub fn init<B: Backend>(&self, device: &B::Device) -> BNet<B> {
-        BNet {
-            pre: PreConfig::new(self.d_goal)
+    ///
+    /// # Errors
+    /// [`crate::Error::InvalidConfig`] when the memory core's input width is not `d_hidden` or
+    /// the core cannot be built.
+    pub fn init<B: Backend>(&self, device: &B::Device) -> crate::Result<BNet<B>> {
+        let (d_in, core, d_core) = match &self.memory {
+            None => (self.d_goal, None, self.d_hidden),
+            Some(m) => {
+                if m.input_width() != self.d_hidden {
+                    return Err(crate::Error::InvalidConfig(format!(
+                        "history-conditioned B: memory input width {} must equal B's width {}",
+                        m.input_width(),
+                        self.d_hidden
+                    )));
+                }
+                (
+                    self.d_goal + self.d_action,
+                    Some(m.init(device)?),
+                    m.output_width(),
+                )
+            }
+        };
+        Ok(BNet {
+            pre: PreConfig::new(d_in)
                 .with_d_output(self.d_hidden)
                 .init(device),
-            out: LinearConfig::new(self.d_hidden, self.d_latent).init(device),
+            out: LinearConfig::new(d_core, self.d_latent).init(device),
             d: self.d_latent,
-        }
+            core,
+        })
     }
 }
 
 impl<B: Backend> BNet<B> {
-    /// `g: [N, n_g] → B(g): [N, d]`, every row of norm √d.
+    /// `g: [N, n_g] → B(g): [N, d]`, every row of norm √d. For B of the single goal; a
+    /// history-conditioned B reads windows ([`forward_window`](Self::forward_window)).
     pub fn forward(&self, g: Tensor<B, 2>) -> Tensor<B, 2> {
         sphere_normalize(self.out.forward(self.pre.forward(g)))
+    }
+
+    /// The history-conditioned B of goal windows: `x: [N, L_B, n_g + n_a]` tokens (goal, the
+    /// action taken at it), oldest first, `first_step: [N]` the episode step of each window's
+    /// first token (negative for padding; only a Transformer core reads it) → `[N, d]`, rows of
+    /// norm √d.
+    ///
+    /// # Errors
+    /// [`crate::Error::InvalidConfig`] for a B without a memory core; shape errors of the core.
+    pub fn forward_window(
+        &self,
+        x: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+    ) -> crate::Result<Tensor<B, 2>> {
+        let core = self.core.as_ref().ok_or_else(|| {
+            crate::Error::InvalidConfig("goal windows need a history-conditioned B".into())
+        })?;
+        let last =
+            core.forward_sequence_last(self.pre.forward(x), core.init_state_at(first_step))?;
+        Ok(sphere_normalize(linear_relu(&self.out, last)))
+    }
+
+    /// B of goal rows as the z-inference labels lay them out: `[N, n_g]` goals for B of the
+    /// single goal; for a history-conditioned B `[N, L_B·(n_g + n_a) + 1]`, each row the window's
+    /// tokens flattened oldest first, then the episode step of its first token
+    /// (`crate::eval::zero_shot::labelled_goal_windows_with`) → `[N, d]`.
+    ///
+    /// # Errors
+    /// [`crate::Error::Shape`] when a window row's width is not `L_B·(n_g + n_a) + 1`.
+    pub fn forward_rows(&self, rows: Tensor<B, 2>) -> crate::Result<Tensor<B, 2>> {
+        if self.core.is_none() {
+            return Ok(self.forward(rows));
+        }
+        let [n, w] = rows.dims();
+        let token = self.pre.input_width();
+        if w < 1 || (w - 1) % token != 0 || w == 1 {
+            return Err(crate::Error::Shape {
+                what: "history-conditioned B goal rows".into(),
+                expected: format!("[N, L_B·{token} + 1]"),
+                got: format!("{:?}", rows.dims()),
+            });
+        }
+        let len = (w - 1) / token;
+        let tokens = rows
+            .clone()
+            .slice([0..n, 0..w - 1])
+            .reshape([n, len, token]);
+        let first = rows.slice([0..n, w - 1..w]).reshape([n]).int();
+        self.forward_window(tokens, first)
     }
 
     /// Latent dimension `d`.
     pub fn latent_dim(&self) -> usize {
         self.d
+    }
+
+    /// Whether this B reads goal windows (a history-conditioned B).
+    pub fn is_recurrent(&self) -> bool {
+        self.core.is_some()
     }
 }
 

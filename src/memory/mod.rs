@@ -61,6 +61,7 @@ pub mod s4d_fused;
 mod s4d_kernel;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod sigma_kernel;
+pub mod sigma_refresh;
 pub mod sigma_scale;
 pub mod transformer;
 

@@ -21,7 +21,8 @@
 //! σ-reparameterised ([`SigmaLinear`]); the input projection is a plain `Linear`. Deviations
 //! from AMAGO, all without effect on the function class: `W_qkv`'s output columns are laid out
 //! `(q|k|v, head, dim)` (AMAGO: `(q|k|v, dim, head)`), and the power-iteration estimates are
-//! refreshed by [`MemoryModel::update_buffers`] instead of inside every training forward.
+//! refreshed once per learning step by the agents ([`super::sigma_refresh::refresh_sigma`],
+//! also [`MemoryModel::update_buffers`]) instead of inside every training forward.
 //! Every linear layer runs through [`crate::rows::linear`] (one product over the flattened
 //! `N·L` rows; Burn's `Linear::forward` on `[N, L, ·]` differentiates its weight as `N`
 //! products summed afterwards). A window's causal attention is [`attention::causal`] (one fused
@@ -176,34 +177,16 @@ pub struct SigmaLinear<B: Backend> {
     pub v: Param<Tensor<B, 1>>,
 }
 
-fn l2_normalize<B: Backend>(x: Tensor<B, 1>) -> Tensor<B, 1> {
-    let norm = x.clone().square().sum().sqrt().clamp_min(1e-12);
-    x / norm
-}
-
-/// One power-iteration step on `w: [d_in, d_out]` (read as the PyTorch matrix `wᵀ`):
-/// `u ← normalise(wᵀ v)`, `v ← normalise(w u)`; returns `(u, v)`, detached.
-fn power_step<B: Backend>(w: &Tensor<B, 2>, v: Tensor<B, 1>) -> (Tensor<B, 1>, Tensor<B, 1>) {
-    let [d_in, d_out] = w.dims();
-    let w = w.clone().detach();
-    let u = l2_normalize(v.unsqueeze_dim::<2>(0).matmul(w.clone()).reshape([d_out]));
-    let v = l2_normalize(w.matmul(u.clone().unsqueeze_dim::<2>(1)).reshape([d_in]));
-    (u.detach(), v.detach())
-}
-
 impl<B: Backend> SigmaLinear<B> {
     /// `d_in → d_out`; `W, b ~ U(±1/√d_in)`, `γ = 1`.
     pub fn new(d_in: usize, d_out: usize, bias: bool, device: &B::Device) -> Self {
         let k = 1.0 / (d_in as f64).sqrt();
         let w = Tensor::<B, 2>::random([d_in, d_out], Distribution::Uniform(-k, k), device);
-        let mut v = l2_normalize(Tensor::<B, 1>::random(
-            [d_in],
-            Distribution::Normal(0.0, 1.0),
-            device,
-        ));
+        let v = Tensor::<B, 1>::random([d_in], Distribution::Normal(0.0, 1.0), device);
+        let mut v = v.clone() / v.square().sum().sqrt().clamp_min(1e-12);
         let mut u = Tensor::zeros([d_out], device);
         for _ in 0..INIT_POWER_STEPS {
-            (u, v) = power_step(&w, v);
+            (u, v) = super::sigma_refresh::power_step(&w, v);
         }
         SigmaLinear {
             weight: Param::from_tensor(w),
@@ -243,7 +226,7 @@ impl<B: Backend> SigmaLinear<B> {
 
     /// The same layer with `u, v` advanced by one power-iteration step on the current `W`.
     pub fn power_iteration(self) -> Self {
-        let (u, v) = power_step(&self.weight.val(), self.v.val());
+        let (u, v) = super::sigma_refresh::power_step(&self.weight.val(), self.v.val());
         SigmaLinear {
             u: self.u.map(|_| u),
             v: self.v.map(|_| v),
@@ -276,13 +259,6 @@ impl<B: Backend> Projection<B> {
         match self {
             Projection::Plain(l) => crate::rows::linear(l, x),
             Projection::Sigma(l) => l.forward(x),
-        }
-    }
-
-    fn power_iteration(self) -> Self {
-        match self {
-            Projection::Plain(l) => Projection::Plain(l),
-            Projection::Sigma(l) => Projection::Sigma(l.power_iteration()),
         }
     }
 }
@@ -369,19 +345,6 @@ impl<B: Backend> TransformerBlock<B> {
         );
         let x = x.clone() + self.dropout_ff.forward(self.ff2.forward(f));
         (x, kv)
-    }
-
-    fn power_iteration(self) -> Self {
-        TransformerBlock {
-            attn: AttentionLayer {
-                qkv: self.attn.qkv.power_iteration(),
-                out: self.attn.out.power_iteration(),
-                ..self.attn
-            },
-            ff1: self.ff1.power_iteration(),
-            ff2: self.ff2.power_iteration(),
-            ..self
-        }
     }
 }
 
@@ -619,15 +582,8 @@ impl<B: Backend> MemoryModel<B> for TransformerMemory<B> {
         Ok((y.reshape([n, self.d_model]), s))
     }
 
-    /// One power-iteration step of every [`SigmaLinear`].
+    /// One power-iteration step of every [`SigmaLinear`] ([`super::sigma_refresh`]).
     fn update_buffers(self) -> Self {
-        TransformerMemory {
-            blocks: self
-                .blocks
-                .into_iter()
-                .map(TransformerBlock::power_iteration)
-                .collect(),
-            ..self
-        }
+        super::sigma_refresh::refresh_sigma(self)
     }
 }

@@ -38,6 +38,39 @@ pub enum Selection {
     TrainDynamics,
 }
 
+/// How a checkpoint's per-task scores become its "all tasks" score, for the selection of the
+/// reported step and for the all-task rows and curves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TaskAggregate {
+    /// The arithmetic mean over the domain's tasks (the authors' code; default).
+    #[default]
+    Mean,
+    /// The interquartile mean over the domain's tasks (the paper's all-task IQM; it differs from
+    /// the mean where a few tasks are outliers, e.g. among the maze's 20 goals).
+    Iqm,
+}
+
+impl TaskAggregate {
+    /// The aggregate of per-task scores `v`.
+    ///
+    /// # Errors
+    /// [`Error::BadInput`] for no values or a NaN.
+    pub fn of(self, v: &[f64]) -> Result<f64> {
+        match self {
+            TaskAggregate::Mean => mean(v),
+            TaskAggregate::Iqm => iqm(v),
+        }
+    }
+
+    /// `mean` or `IQM`, for report text.
+    pub fn label(self) -> &'static str {
+        match self {
+            TaskAggregate::Mean => "mean",
+            TaskAggregate::Iqm => "IQM",
+        }
+    }
+}
+
 /// One reported score: mean ± std across seeds at the selected step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Score {
@@ -107,6 +140,8 @@ pub struct ExorlReport {
     pub dynamics: Vec<f64>,
     /// The selection rule used.
     pub selection: Selection,
+    /// How per-task scores make the all-task score (selection, all-task rows and curves).
+    pub task_aggregate: TaskAggregate,
     /// Domains in input order.
     pub domains: Vec<DomainResult>,
     /// Methods in column order: `(key, display)`.
@@ -171,8 +206,14 @@ fn common_steps(cells: &Cells, k: KKey, tasks: &[String]) -> Vec<u64> {
     common.unwrap_or_default().into_iter().collect()
 }
 
-/// Per seed, the mean over `tasks` at (step, k).
-fn seed_task_means(cells: &Cells, step: u64, k: KKey, tasks: &[String]) -> Result<Vec<f64>> {
+/// Per seed, the aggregate over `tasks` at (step, k).
+fn seed_task_means(
+    cells: &Cells,
+    step: u64,
+    k: KKey,
+    tasks: &[String],
+    agg: TaskAggregate,
+) -> Result<Vec<f64>> {
     cells
         .values()
         .map(|per| {
@@ -180,7 +221,7 @@ fn seed_task_means(cells: &Cells, step: u64, k: KKey, tasks: &[String]) -> Resul
                 .iter()
                 .filter_map(|t| per.get(&(step, k, t.clone())).copied())
                 .collect();
-            mean(&v)
+            agg.of(&v)
         })
         .collect()
 }
@@ -206,8 +247,9 @@ fn selected_steps(
     ks: &[f64],
     train: &[f64],
     selection: &Selection,
+    agg: TaskAggregate,
 ) -> Result<Vec<(KKey, u64)>> {
-    let avg = |s: u64, k: KKey| -> Result<f64> { mean(&seed_task_means(cells, s, k, tasks)?) };
+    let avg = |s: u64, k: KKey| -> Result<f64> { mean(&seed_task_means(cells, s, k, tasks, agg)?) };
     let train_step = if *selection == Selection::TrainDynamics {
         let mut common: Option<BTreeSet<u64>> = None;
         for &k in train {
@@ -250,14 +292,15 @@ fn fp_result(
     ks: &[f64],
     train: &[f64],
     selection: &Selection,
+    agg: TaskAggregate,
 ) -> Result<(TaskScores, KScores)> {
     let mut per_task = BTreeMap::new();
     let mut all = BTreeMap::new();
-    for (k, step) in selected_steps(cells, tasks, ks, train, selection)? {
+    for (k, step) in selected_steps(cells, tasks, ks, train, selection, agg)? {
         all.insert(
             k,
             Score {
-                value: mean_std(&seed_task_means(cells, step, k, tasks)?)?,
+                value: mean_std(&seed_task_means(cells, step, k, tasks, agg)?)?,
                 step,
             },
         );
@@ -285,6 +328,7 @@ fn td3_result(
     ks: &[f64],
     train: &[f64],
     selection: &Selection,
+    agg: TaskAggregate,
 ) -> Result<(TaskScores, KScores)> {
     let mut per_task = BTreeMap::new();
     let mut all = BTreeMap::new();
@@ -293,7 +337,8 @@ fn td3_result(
         let Some(cells) = by_task.get(t) else {
             continue;
         };
-        for (k, step) in selected_steps(cells, std::slice::from_ref(t), ks, train, selection)? {
+        let one = std::slice::from_ref(t);
+        for (k, step) in selected_steps(cells, one, ks, train, selection, agg)? {
             let vals: BTreeMap<u64, f64> = cells
                 .iter()
                 .filter_map(|(seed, per)| per.get(&(step, k, t.clone())).map(|v| (*seed, *v)))
@@ -317,19 +362,18 @@ fn td3_result(
         if picked.len() != tasks.len() || picked.is_empty() {
             continue;
         }
-        // Seeds that have every task: their task means; otherwise the mean of task means.
+        // Seeds that have every task: their task aggregates; otherwise the aggregate of the
+        // tasks' seed means.
         let seeds: BTreeSet<u64> = picked
             .iter()
             .map(|(_, v)| v.keys().copied().collect::<BTreeSet<_>>())
             .reduce(|a, b| a.intersection(&b).copied().collect())
             .unwrap_or_default();
         let value = if seeds.is_empty() {
-            let m = mean(
-                &picked
-                    .iter()
-                    .map(|(_, v)| mean(&v.values().copied().collect::<Vec<_>>()))
-                    .collect::<Result<Vec<_>>>()?,
-            )?;
+            let m = agg.of(&picked
+                .iter()
+                .map(|(_, v)| mean(&v.values().copied().collect::<Vec<_>>()))
+                .collect::<Result<Vec<_>>>()?)?;
             MeanStd {
                 mean: m,
                 std: 0.0,
@@ -338,7 +382,7 @@ fn td3_result(
         } else {
             let per_seed = seeds
                 .iter()
-                .map(|s| mean(&picked.iter().map(|(_, v)| v[s]).collect::<Vec<_>>()))
+                .map(|s| agg.of(&picked.iter().map(|(_, v)| v[s]).collect::<Vec<_>>()))
                 .collect::<Result<Vec<_>>>()?;
             mean_std(&per_seed)?
         };
@@ -351,13 +395,18 @@ fn td3_result(
 /// The all-task learning curve at every K: per step (every seed/task present), mean ± std across
 /// seeds of the task mean (TD3-GRU: the mean over tasks of each task's seed mean, std 0 unless
 /// seeds cover every task).
-fn all_task_curves(cells: &Cells, tasks: &[String], ks: &[f64]) -> Result<KCurves> {
+fn all_task_curves(
+    cells: &Cells,
+    tasks: &[String],
+    ks: &[f64],
+    agg: TaskAggregate,
+) -> Result<KCurves> {
     let mut out = BTreeMap::new();
     for &k in ks {
         let k = KKey(k);
         let mut pts = Vec::new();
         for s in common_steps(cells, k, tasks) {
-            let m = mean_std(&seed_task_means(cells, s, k, tasks)?)?;
+            let m = mean_std(&seed_task_means(cells, s, k, tasks, agg)?)?;
             pts.push((s, m.mean, m.std));
         }
         out.insert(k, pts);
@@ -384,7 +433,8 @@ fn domain_label(r: &Run) -> String {
 /// counting only checkpoints at steps ≤ `max_step` (`None`: all — e.g. to compare methods at the
 /// same budget while some runs are still going). `train_dynamics` labels the K columns and
 /// defines the ratios; TD3-GRU runs of the environment experiment (trained on the test domain)
-/// join the cross-domain rows of their domain.
+/// join the cross-domain rows of their domain. `agg` makes a checkpoint's all-task score from its
+/// per-task scores ([`TaskAggregate`]).
 ///
 /// # Errors
 /// [`Error::BadInput`] when no run has an evaluation grid; a NaN score.
@@ -393,6 +443,7 @@ pub fn exorl_report(
     title: &str,
     train_dynamics: &[f64],
     selection: Selection,
+    agg: TaskAggregate,
     max_step: Option<u64>,
 ) -> Result<ExorlReport> {
     let runs: Vec<Run> = runs
@@ -493,7 +544,7 @@ pub fn exorl_report(
                     .into_iter()
                     .map(|(t, rs)| (t, group_cells(&rs)))
                     .collect();
-                let (p, a) = td3_result(&by_task, &tasks, &ks, train_dynamics, &selection)?;
+                let (p, a) = td3_result(&by_task, &tasks, &ks, train_dynamics, &selection, agg)?;
                 // Curve: merge the per-task groups into one cell map by seed.
                 let mut merged: Cells = BTreeMap::new();
                 for cells in by_task.values() {
@@ -501,12 +552,12 @@ pub fn exorl_report(
                         merged.entry(*seed).or_default().extend(per.clone());
                     }
                 }
-                let c = all_task_curves(&merged, &tasks, &ks)?;
+                let c = all_task_curves(&merged, &tasks, &ks, agg)?;
                 (p, a, c)
             } else {
                 let cells = group_cells(group);
-                let (p, a) = fp_result(&cells, &tasks, &ks, train_dynamics, &selection)?;
-                let c = all_task_curves(&cells, &tasks, &ks)?;
+                let (p, a) = fp_result(&cells, &tasks, &ks, train_dynamics, &selection, agg)?;
+                let c = all_task_curves(&cells, &tasks, &ks, agg)?;
                 (p, a, c)
             };
             results.push(MethodResult {
@@ -529,6 +580,7 @@ pub fn exorl_report(
         train_dynamics: train_dynamics.to_vec(),
         dynamics: ks,
         selection,
+        task_aggregate: agg,
         domains,
         methods: methods.into_iter().map(|m| (m.1, m.2)).collect(),
         notes,
@@ -645,8 +697,9 @@ impl ExorlReport {
         let _ = writeln!(
             s,
             "Per checkpoint the IQM over rollouts per task; cells are mean ± std across seeds at \
-             {rule} (TD3-GRU, one run per task: the best step per task). \"all tasks\" = the mean \
-             over the domain's tasks.\n"
+             {rule} (TD3-GRU, one run per task: the best step per task). \"all tasks\" = the {} \
+             over the domain's tasks.\n",
+            self.task_aggregate.label()
         );
         let head = |s: &mut String| {
             let _ = write!(s, "| domain | task |");
@@ -853,9 +906,48 @@ mod tests {
         assert!((a - b).abs() < 1e-12, "{a} vs {b}");
     }
 
+    /// Four tasks, one seed: at step 0 the scores are (10, 10, 10, 10) — mean and IQM 10; at
+    /// step 10 they are (0, 12, 12, 50) — mean 18.5, IQM (trim 1 each end) 12. Both pick step
+    /// 10; at step 20, (0, 11, 11, 100) — mean 30.5, IQM 11 — the mean picks 20 and the IQM 10.
+    #[test]
+    fn the_all_task_iqm_can_select_another_step_than_the_mean() {
+        let mut cells = Vec::new();
+        for (step, v) in [
+            (0, [10.0, 10.0, 10.0, 10.0]),
+            (10, [0.0, 12.0, 12.0, 50.0]),
+            (20, [0.0, 11.0, 11.0, 100.0]),
+        ] {
+            for (t, x) in ["a", "b", "c", "d"].into_iter().zip(v) {
+                cells.push((step, 0.5, t, x));
+            }
+        }
+        let rs = vec![run(AgentKind::Fb, MemoryKind::Gru, 0, &cells)];
+        let pick = |agg| {
+            let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, agg, None).unwrap();
+            let a = rep.domains[0].methods[0].all[&KKey(0.5)].clone();
+            (a.step, a.value.mean, rep.to_markdown().unwrap())
+        };
+        let (step, v, md) = pick(TaskAggregate::Mean);
+        assert_eq!(step, 20);
+        close(v, 30.5);
+        assert!(md.contains("the mean over the domain's tasks"), "{md}");
+        let (step, v, md) = pick(TaskAggregate::Iqm);
+        assert_eq!(step, 10);
+        close(v, 12.0);
+        assert!(md.contains("the IQM over the domain's tasks"), "{md}");
+    }
+
     #[test]
     fn selection_and_aggregation_match_hand_computation() {
-        let rep = exorl_report(&runs(), "t", &[0.5], Selection::PerDynamics, None).unwrap();
+        let rep = exorl_report(
+            &runs(),
+            "t",
+            &[0.5],
+            Selection::PerDynamics,
+            TaskAggregate::Mean,
+            None,
+        )
+        .unwrap();
         assert_eq!(rep.dynamics, vec![0.5, 2.0]);
         let d = &rep.domains[0];
         assert_eq!(d.tasks, vec!["a", "b"]);
@@ -905,7 +997,15 @@ mod tests {
 
     #[test]
     fn train_dynamics_selection_uses_one_step() {
-        let rep = exorl_report(&runs(), "t", &[0.5], Selection::TrainDynamics, None).unwrap();
+        let rep = exorl_report(
+            &runs(),
+            "t",
+            &[0.5],
+            Selection::TrainDynamics,
+            TaskAggregate::Mean,
+            None,
+        )
+        .unwrap();
         let fb = rep.domains[0]
             .methods
             .iter()
@@ -923,7 +1023,15 @@ mod tests {
         let mut rs = runs();
         // Seed 1 of FB-GRU has not reached step 10 at K = 0.5: only step 0 is common.
         rs[1].grid.retain(|c| c.step == 0);
-        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None).unwrap();
+        let rep = exorl_report(
+            &rs,
+            "t",
+            &[0.5],
+            Selection::PerDynamics,
+            TaskAggregate::Mean,
+            None,
+        )
+        .unwrap();
         let fb = rep.domains[0]
             .methods
             .iter()
@@ -932,7 +1040,15 @@ mod tests {
         assert_eq!(fb.all[&KKey(0.5)].step, 0);
         close(fb.all[&KKey(0.5)].value.mean, 17.5);
         // A step budget does the same for every run.
-        let rep = exorl_report(&runs(), "t", &[0.5], Selection::PerDynamics, Some(5)).unwrap();
+        let rep = exorl_report(
+            &runs(),
+            "t",
+            &[0.5],
+            Selection::PerDynamics,
+            TaskAggregate::Mean,
+            Some(5),
+        )
+        .unwrap();
         let d = &rep.domains[0];
         assert!(
             d.methods
@@ -948,12 +1064,27 @@ mod tests {
             r.grid.clear();
         }
         assert!(matches!(
-            exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None),
+            exorl_report(
+                &rs,
+                "t",
+                &[0.5],
+                Selection::PerDynamics,
+                TaskAggregate::Mean,
+                None
+            ),
             Err(Error::BadInput(_))
         ));
         let mut rs = runs();
         rs[5].grid.clear();
-        let rep = exorl_report(&rs, "t", &[0.5], Selection::PerDynamics, None).unwrap();
+        let rep = exorl_report(
+            &rs,
+            "t",
+            &[0.5],
+            Selection::PerDynamics,
+            TaskAggregate::Mean,
+            None,
+        )
+        .unwrap();
         assert_eq!(rep.notes.len(), 1);
     }
 }

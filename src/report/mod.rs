@@ -72,10 +72,11 @@ pub fn write_exorl_report(
     title: &str,
     train_dynamics: &[f64],
     selection: exorl::Selection,
+    agg: exorl::TaskAggregate,
     max_step: Option<u64>,
 ) -> Result<ExorlFiles> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let report = exorl::exorl_report(runs, title, train_dynamics, selection, max_step)?;
+    let report = exorl::exorl_report(runs, title, train_dynamics, selection, agg, max_step)?;
     let table_md = out.join(format!("{stem}.md"));
     let table_csv = out.join(format!("{stem}.csv"));
     write_atomic(&table_md, &report.to_markdown()?)?;

@@ -96,6 +96,71 @@ pub struct TrainConfig {
     /// for z-inference. Empty: train on `dataset`. Foundation policies only (TD3 needs one
     /// task's rewards).
     pub train_domains: Vec<TrainDomain>,
+    /// FB with a history-conditioned B (the authors' later code; the paper's text writes
+    /// B(o_{t−L:t})): B reads the window of the last `b_window` (observation, action) tokens
+    /// ending at each goal through a memory core of the run's `memory` kind (width
+    /// `d_backward`), and z is inferred from reward-labelled windows. Default false: B of the
+    /// single next observation, as in the paper's experiments. FB only.
+    pub recurrent_b: bool,
+    /// The goal-window length `L_B` of a history-conditioned B (`recurrent_b`; the authors: 8;
+    /// at most `window`).
+    pub b_window: usize,
+    /// HILP's per-domain settings (`[hilp]` table: `gamma_phi`, `psi_loss`); a key left unset
+    /// takes the authors' value for the run's domain ([`HilpOptions`]).
+    pub hilp: HilpOptions,
+}
+
+/// HILP's settings that the authors' code chooses per domain (their ExORL entry point: γ_φ =
+/// 0.96 on walker, the Q-form ψ loss on quadruped, the defaults elsewhere). `None` takes that
+/// per-domain value ([`HilpOptions::resolve`]); a value given overrides it on every domain.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HilpOptions {
+    /// Discount γ_φ of φ's goal-conditioned value `V(s, g) = −‖φ(s) − φ(g)‖`; `None`: 0.96 on
+    /// walker, 0.98 elsewhere.
+    pub gamma_phi: Option<f64>,
+    /// The successor-feature loss; `None`: [`PsiLoss::Q`] on quadruped, [`PsiLoss::Features`]
+    /// elsewhere.
+    pub psi_loss: Option<PsiLoss>,
+}
+
+/// HILP's successor-feature loss against the target `y = ϕ(g') + γ ψ̄`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PsiLoss {
+    /// `Σ_k MSE(ψ_k, y)` over all `d` features (HILP's loss; the authors' default).
+    Features,
+    /// `Σ_k MSE(ψ_kᵀz, yᵀz)`: the loss on the task's Q-value only (the authors' quadruped
+    /// setting).
+    Q,
+}
+
+/// The resolved per-domain HILP settings of a run ([`HilpOptions::resolve`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HilpSettings {
+    /// γ_φ.
+    pub gamma_phi: f64,
+    /// The ψ loss.
+    pub psi_loss: PsiLoss,
+}
+
+impl HilpOptions {
+    /// The settings for environment `env`: the given values, else the authors' for its domain
+    /// (`walker…`: γ_φ 0.96; `quadruped…`: the Q-form ψ loss; everything else, the POPGym
+    /// environments included: γ_φ 0.98 and the feature loss).
+    pub fn resolve(&self, env: &str) -> HilpSettings {
+        let domain = crate::envs::dmc::parse_name(env).map(|(d, _)| d);
+        HilpSettings {
+            gamma_phi: self.gamma_phi.unwrap_or(match domain {
+                Some("walker") => 0.96,
+                _ => 0.98,
+            }),
+            psi_loss: self.psi_loss.unwrap_or(match domain {
+                Some("quadruped") => PsiLoss::Q,
+                _ => PsiLoss::Features,
+            }),
+        }
+    }
 }
 
 /// One domain of cross-domain pre-training ([`TrainConfig::train_domains`]).
@@ -213,6 +278,9 @@ impl Default for TrainConfig {
             eval_memory: EvalMemory::Recondition,
             pad_to: None,
             train_domains: Vec::new(),
+            recurrent_b: false,
+            b_window: 8,
+            hilp: HilpOptions::default(),
         }
     }
 }
@@ -367,6 +435,17 @@ impl TrainConfig {
         if self.pad_to.is_some_and(|[o, a]| o == 0 || a == 0) {
             return bad("pad_to widths must be ≥ 1");
         }
+        if self.recurrent_b {
+            if self.agent != AgentKind::Fb {
+                return bad("recurrent_b (a history-conditioned B) is an FB option");
+            }
+            if self.b_window == 0 || self.b_window > self.window {
+                return bad("b_window must lie in 1..=window");
+            }
+        }
+        if self.hilp.gamma_phi.is_some_and(|g| !(g > 0.0 && g < 1.0)) {
+            return bad("hilp.gamma_phi must lie in (0, 1)");
+        }
         Ok(())
     }
 
@@ -386,7 +465,11 @@ impl TrainConfig {
 
     /// The memory core for tokens of width `d_model`.
     pub fn memory_config(&self) -> MemoryConfig {
-        let d = self.d_model;
+        self.memory_config_of_width(self.d_model)
+    }
+
+    /// The run's memory core for tokens of width `d` (a history-conditioned B's: `d_backward`).
+    pub fn memory_config_of_width(&self, d: usize) -> MemoryConfig {
         match self.memory {
             MemoryKind::Gru => MemoryConfig::Gru(
                 GruMemoryConfig::new()

@@ -19,16 +19,17 @@ pub mod config;
 pub mod exorl;
 pub mod sweep;
 
-pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig, TrainDomain};
+pub use config::{
+    AgentKind, EvalMemory, HilpOptions, HilpSettings, PaddingName, PsiLoss, TrainConfig,
+    TrainDomain,
+};
 
 use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
 use crate::data::FutureGoals;
 use crate::data::{Dataset, SamplerConfig, WindowSampler};
 use crate::envs::{self, ContextualEnv, EnvOptions};
-use crate::eval::zero_shot::{
-    MemoryMode, TraceStep, labelled_goals, labelled_goals_with, rollout_impl,
-};
+use crate::eval::zero_shot::{MemoryMode, TraceStep, labelled_goals_with, rollout_impl};
 use crate::eval::{iqm, mean};
 use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
@@ -118,10 +119,11 @@ pub fn evaluate_cells<B: AutodiffBackend, A: Agent<B>>(
         let options = cfg.env_options().with_dynamics(*k).with_task(task);
         let labeller = envs::make(&cfg.env, &options)?;
         let space = labeller.spec().action_space.clone();
-        let labels = labelled_goals_with(
+        let labels = draw_labels(
+            agent,
+            cfg,
             ds,
             codec,
-            cfg.z_labels,
             cfg.seed ^ (0xE7A1 + eval_index),
             |ep, t| {
                 let action = space.action_from_row(ep.action(t)).ok_or_else(|| {
@@ -215,12 +217,20 @@ pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
         .with_lr_actor(cfg.lr_actor)
         .with_tau(cfg.tau)
         .with_grad_clamp(grad_clamp(cfg))
+        .with_b_window(cfg.recurrent_b.then_some(cfg.b_window))
+        .with_b_memory(
+            cfg.recurrent_b
+                .then(|| cfg.memory_config_of_width(cfg.d_backward)),
+        )
 }
 
 /// The HILP configuration a training configuration implies (§7; φ's learning rate is 5× the
-/// ψ rate, the authors' `lr_coef`).
+/// ψ rate, the authors' `lr_coef`; γ_φ and the ψ loss per domain, [`config::HilpOptions`]).
 pub fn hilp_config(cfg: &TrainConfig, w: Widths) -> HilpConfig {
+    let domain = cfg.hilp.resolve(&cfg.env);
     HilpConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
+        .with_gamma_phi(domain.gamma_phi)
+        .with_q_loss(domain.psi_loss == config::PsiLoss::Q)
         .with_discrete_actions(w.discrete)
         .with_d_latent(cfg.d_latent)
         .with_d_model(cfg.d_model)
@@ -370,7 +380,8 @@ fn evaluate_impl<B: AutodiffBackend, A: Agent<B>>(
     eval_index: u64,
     trace: bool,
 ) -> Result<(Vec<f64>, Vec<TraceStep>)> {
-    let labels = labelled_goals(ds, codec, cfg.z_labels, cfg.seed ^ (0xE7A1 + eval_index))?;
+    let seed = cfg.seed ^ (0xE7A1 + eval_index);
+    let labels = draw_labels(agent, cfg, ds, codec, seed, |ep, t| Ok(ep.rewards()[t]))?;
     let (mut cells, steps) = score_cells(
         agent,
         cfg,
@@ -382,8 +393,34 @@ fn evaluate_impl<B: AutodiffBackend, A: Agent<B>>(
     Ok((cells.pop().unwrap_or_default(), steps))
 }
 
-/// Reward-labelled goals: `[n, n_g]` row-major and `[n]`.
+/// Reward-labelled goals: `[n, n_g]` row-major (goal windows for a history-conditioned B:
+/// `[n, L_B·(n_o + n_a) + 1]`) and `[n]`.
 type Labels = (Vec<f32>, Vec<f32>);
+
+/// `cfg.z_labels` reward-labelled goals for `agent`'s z-inference: single goals, or the goal
+/// windows its B reads ([`Agent::goal_window`]; padded as the training windows), with the
+/// reward of each drawn transition from `reward`.
+fn draw_labels<B: AutodiffBackend, A: Agent<B>>(
+    agent: &A,
+    cfg: &TrainConfig,
+    ds: &Dataset,
+    codec: &IoCodec,
+    seed: u64,
+    reward: impl FnMut(&crate::data::Episode, usize) -> Result<f32>,
+) -> Result<Labels> {
+    match agent.goal_window() {
+        None => labelled_goals_with(ds, codec, cfg.z_labels, seed, reward),
+        Some(len) => crate::eval::zero_shot::labelled_goal_windows_with(
+            ds,
+            codec,
+            cfg.z_labels,
+            seed,
+            len,
+            cfg.padding.into(),
+            reward,
+        ),
+    }
+}
 
 /// The agent's z (`[1, d]`; `None` for single-task agents) from reward-labelled goals
 /// (`[n, n_g]` row-major, `[n]`).
@@ -394,7 +431,12 @@ fn labels_z<B: AutodiffBackend, A: Agent<B>>(
     device: &B::Device,
 ) -> Result<Option<Tensor<B::InnerBackend, 2>>> {
     let n = rewards.len();
-    let goals = Tensor::from_data(TensorData::new(goals, [n, codec.obs_width()]), device);
+    let width = if n == 0 {
+        codec.obs_width()
+    } else {
+        goals.len() / n
+    };
+    let goals = Tensor::from_data(TensorData::new(goals, [n, width]), device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), device);
     agent.task_z(goals, rewards)
 }
