@@ -20,7 +20,7 @@ use std::time::Duration;
 
 const STEPS: usize = 1000;
 
-fn actions(dim: usize) -> Vec<Vec<f32>> {
+fn actions(dim: usize) -> Vec<Vec<f64>> {
     let mut x: u64 = 20240601;
     (0..256)
         .map(|_| {
@@ -29,7 +29,7 @@ fn actions(dim: usize) -> Vec<Vec<f32>> {
                     x = x
                         .wrapping_mul(6364136223846793005)
                         .wrapping_add(1442695040888963407);
-                    ((x >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+                    ((x >> 40) as f64 / (1u64 << 24) as f64) * 2.0 - 1.0
                 })
                 .collect()
         })
@@ -62,10 +62,7 @@ fn bench_dmc(c: &mut Criterion) {
         let n_sub = env.physics().n_substeps();
         let ctrls: Vec<Vec<f64>> = actions(dim)
             .iter()
-            .map(|a| {
-                env.physics()
-                    .map_action(&a.iter().map(|&x| x as f64).collect::<Vec<_>>())
-            })
+            .map(|a| env.physics().map_action(a))
             .collect();
         // SAFETY: the model outlives the data (both live until the end of this iteration).
         unsafe {

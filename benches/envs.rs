@@ -23,7 +23,7 @@ fn actions(space: &ActionSpace) -> Vec<Action> {
             match space {
                 ActionSpace::Discrete(n) => Action::Discrete(u as usize % n),
                 ActionSpace::Continuous { .. } => {
-                    Action::Continuous(vec![((u % 321) as f32 - 160.0) / 80.0])
+                    Action::Continuous(vec![((u % 321) as f64 - 160.0) / 80.0])
                 }
             }
         })

@@ -75,13 +75,9 @@ fn replay(domain: &str, k: f64, opts: EnvOptions) -> [f64; 4] {
         _ => &f.rewards,
     };
     for t in 0..f.actions.nrows() {
-        let a: Vec<f32> = f.actions.row(t).iter().map(|&x| x as f32).collect();
-        assert_eq!(
-            a.iter().map(|&x| x as f64).collect::<Vec<_>>(),
-            f.actions.row(t).to_vec()
-        );
-        let step = full.step(&Action::Continuous(a.clone())).unwrap();
-        occ.step(&Action::Continuous(a)).unwrap();
+        let a = Action::Continuous(f.actions.row(t).to_vec());
+        let step = full.step(&a).unwrap();
+        occ.step(&a).unwrap();
         let s = full.state();
         worst[0] = worst[0].max(max_diff(&s, f.states.row(t + 1).iter().copied()));
         worst[1] = worst[1].max(max_diff(
@@ -144,6 +140,74 @@ fn maze_matches_the_reference_both_rewards() {
     assert!(r <= 1e-9, "Touati rewards differ by {r}");
 }
 
+/// A float64-action fixture (`<domain>_k<k>_f64.npz`): actions float32 cannot hold, and the
+/// physics states dm_control reached with them.
+struct F64Fixture {
+    init_state: Vec<f64>,
+    actions: Array2<f64>,
+    states: Array2<f64>,
+}
+
+fn f64_fixture(domain: &str, k: f64) -> F64Fixture {
+    let path = fixtures().join(format!("{domain}_k{k:.1}_f64.npz"));
+    let mut npz = NpzReader::new(File::open(&path).unwrap()).unwrap();
+    let init: Array1<f64> = npz.by_name("init_state").unwrap();
+    F64Fixture {
+        init_state: init.to_vec(),
+        actions: npz.by_name("actions").unwrap(),
+        states: npz.by_name("states").unwrap(),
+    }
+}
+
+/// Replays `actions` through `env replay` (JSON text, as the CLI reads it) from the fixture's
+/// initial state and returns the worst physics-state difference from the fixture's states,
+/// checked at every step.
+fn replay_json(domain: &str, k: f64, f: &F64Fixture, actions: &Array2<f64>) -> f64 {
+    let rows: Vec<Vec<f64>> = actions.outer_iter().map(|r| r.to_vec()).collect();
+    let text = serde_json::json!({"state": f.init_state, "actions": rows}).to_string();
+    let input: envs::replay::ReplayInput = serde_json::from_str(&text).unwrap();
+    let mut env = envs::make(domain, &options(k)).unwrap();
+    let out = envs::replay::replay(env.as_mut(), &input, 0).unwrap();
+    assert_eq!(out.steps.len(), f.states.nrows() - 1);
+    out.steps
+        .iter()
+        .enumerate()
+        .map(|(t, s)| max_diff(&s.state, f.states.row(t + 1).iter().copied()))
+        .fold(0.0, f64::max)
+}
+
+/// Tolerance of the float64-action replays: exact for walker, quadruped and maze; cheetah's
+/// solver warm start (after dm_control's settling steps) leaves ~2e-13.
+const F64_TOL: f64 = 1e-11;
+
+#[test]
+fn float64_actions_replay_dm_control_unrounded() {
+    for domain in ["walker", "cheetah", "quadruped", "point_mass_maze"] {
+        for k in [1.0, 2.0] {
+            let f = f64_fixture(domain, k);
+            assert!(
+                f.actions.iter().all(|&a| f64::from(a as f32) != a),
+                "{domain} K={k}: the fixture's actions are not float32 values"
+            );
+            let worst = replay_json(domain, k, &f, &f.actions);
+            // What an environment rounding its actions to float32 would reach instead.
+            let rounded = f.actions.mapv(|a| f64::from(a as f32));
+            let worst_f32 = replay_json(domain, k, &f, &rounded);
+            eprintln!(
+                "{domain} K={k}: state {worst:.2e} (actions rounded to f32: {worst_f32:.2e})"
+            );
+            assert!(
+                worst <= F64_TOL,
+                "{domain} K={k}: physics state differs from dm_control by {worst}"
+            );
+            assert!(
+                worst_f32 > 10.0 * F64_TOL,
+                "{domain} K={k}: the fixture cannot tell f32-rounded actions apart ({worst_f32})"
+            );
+        }
+    }
+}
+
 #[test]
 fn relabelled_rewards_equal_online_rewards() {
     for name in ["walker", "cheetah-occluded", "quadruped", "point_mass_maze"] {
@@ -164,7 +228,7 @@ fn relabelled_rewards_equal_online_rewards() {
                     ((rng >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
                 })
                 .collect();
-            let action = Action::Continuous(a);
+            let action = Action::from_f32(&a);
             let before = env.state();
             env.step(&action).unwrap();
             let online = env.current_task_rewards();
@@ -289,7 +353,7 @@ fn maze_rewards_along_a_scripted_path() {
         let a: Vec<f32> = (0..2)
             .map(|i| (40.0 * (waypoints[w][i] - o[i]) - 4.0 * o[2 + i]).clamp(-1.0, 1.0) as f32)
             .collect();
-        env.step(&Action::Continuous(a)).unwrap();
+        env.step(&Action::from_f32(&a)).unwrap();
         for (b, r) in best.iter_mut().zip(env.current_task_rewards()) {
             *b = b.max(r);
         }
@@ -476,7 +540,7 @@ fn inertia_and_legacy_velocity_options() {
     normal.set_state(&f.init_state).unwrap();
     let mut differs = false;
     for t in 0..f.actions.nrows() {
-        let a = Action::Continuous(f.actions.row(t).iter().map(|&x| x as f32).collect());
+        let a = Action::Continuous(f.actions.row(t).to_vec());
         legacy.step(&a).unwrap();
         normal.step(&a).unwrap();
         let (l, n) = (legacy.current_task_rewards(), normal.current_task_rewards());

@@ -28,7 +28,7 @@ fn padded_env_is_the_inner_env_with_zero_columns() {
     assert_eq!(&b[..ow], &a[..]);
     assert!(b[ow..].iter().all(|&v| v == 0.0));
     for t in 0..50 {
-        let u = ((t as f32) * 0.37).sin();
+        let u = ((t as f64) * 0.37).sin();
         let before = inner.state();
         let sa = inner.step(&Action::Continuous(vec![u; aw])).unwrap();
         // Extra components take any value in [-1, 1] and change nothing.

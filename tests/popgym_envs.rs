@@ -318,7 +318,7 @@ fn bad_input_gives_clear_errors() {
         Err(Error::InvalidAction { .. })
     ));
     assert!(matches!(
-        pd.step(&Action::Continuous(vec![f32::NAN])),
+        pd.step(&Action::Continuous(vec![f64::NAN])),
         Err(Error::InvalidAction { .. })
     ));
 
@@ -390,7 +390,7 @@ fn replay_follows_the_interface() {
     // The replayed states are the env's own transitions.
     let mut direct = make("StatelessPendulumHard");
     direct.set_state(&[3.0, 0.5]).unwrap();
-    for (i, a) in [1.0f32, -3.0, 0.25].iter().enumerate() {
+    for (i, a) in [1.0f64, -3.0, 0.25].iter().enumerate() {
         let s = direct.step(&Action::Continuous(vec![*a])).unwrap();
         assert_eq!(out.steps[i].state, direct.state());
         assert_eq!(out.steps[i].reward, s.reward);
@@ -413,6 +413,29 @@ fn replay_follows_the_interface() {
     assert!(
         serde_json::from_str::<ReplayInput>(r#"{"state": [], "actions": [], "x": 1}"#).is_err()
     );
+}
+
+#[test]
+fn pendulum_computes_with_a_float64_action_unrounded() {
+    // gymnasium's step in float64 (what numpy does for a float64 action array), by hand.
+    let (th, thdot, u) = (3.0f64, 0.5f64, 0.1f64);
+    let newthdot = (thdot + (3.0 * 10.0 / 2.0 * th.sin() + 3.0 * u) * 0.05).clamp(-8.0, 8.0);
+    let want = [th + newthdot * 0.05, newthdot];
+    let half = 16.273_604_4 / 2.0;
+    let cost = th * th + 0.1 * (thdot * thdot) + 0.001 * (u * u);
+    let want_reward = ((-cost + half) / half) / 100.0;
+
+    let input: ReplayInput =
+        serde_json::from_str(r#"{"state": [3.0, 0.5], "actions": [[0.1]]}"#).unwrap();
+    let out = replay(make("StatelessPendulumHard").as_mut(), &input, 0).unwrap();
+    assert_eq!(out.steps[0].state, want, "next state in float64");
+    assert_eq!(out.steps[0].reward, want_reward, "control cost in float64");
+
+    // The float32 action 0.1f32 keeps numpy's float32 arithmetic, and lands elsewhere.
+    let mut env = make("StatelessPendulumHard");
+    env.set_state(&[3.0, 0.5]).unwrap();
+    env.step(&Action::from_f32(&[0.1])).unwrap();
+    assert_ne!(env.state(), want);
 }
 
 #[test]

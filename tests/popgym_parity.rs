@@ -47,9 +47,7 @@ fn f32s(v: &Value) -> Vec<f32> {
 
 fn action(v: &Value) -> Action {
     match v {
-        Value::Array(a) => {
-            Action::Continuous(a.iter().map(|x| x.as_f64().unwrap() as f32).collect())
-        }
+        Value::Array(a) => Action::Continuous(a.iter().map(|x| x.as_f64().unwrap()).collect()),
         x => Action::Discrete(x.as_u64().unwrap() as usize),
     }
 }

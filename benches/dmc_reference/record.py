@@ -9,7 +9,7 @@ Run it in a scratch virtual environment outside the repository:
     python3 -m venv /work/scratch/venv-dmc
     /work/scratch/venv-dmc/bin/pip install mujoco==3.17.0 dm-control==1.0.50 numpy
     cd /tmp && MUJOCO_GL=disable /work/scratch/venv-dmc/bin/python \
-        /work/main/benches/dmc_reference/record.py [--out DIR] [--skip-maze-check]
+        /work/main/benches/dmc_reference/record.py [--out DIR] [--skip-maze-check] [--f64-only]
 
 Output (default DIR = <repo>/tests/fixtures/dmc):
     <domain>_k<k>.npz        for domain in walker, cheetah, quadruped, point_mass_maze and k in
@@ -18,7 +18,16 @@ Output (default DIR = <repo>/tests/fixtures/dmc):
                              [T+1,Do], states [T+1,S], rewards [T,n_tasks] (row t = reward of the
                              transition into states[t+1]), maze also rewards_touati [T,20];
                              scalars k, n_substeps, scale_inertia (0), set_const (1), seed.
-    manifest.json            column orders, dims, ctrlranges, timesteps, masses, versions, checks.
+    <domain>_k<k>_f64.npz    float64-action trajectories, same domains and k: init_state [S],
+                             actions [T,A] (T = 250; float64 uniform in [-1, 1], none exactly
+                             representable in float32), states [T+1,S]; scalars k, n_substeps,
+                             seed. An environment that rounds its actions to float32 drifts
+                             from these states (by 3e-10 to 35; recorded per file); one that
+                             computes with the float64 values replays them exactly (cheetah:
+                             solver warm start, ~2e-13). The ctrl is ctrl_of(actions), as below.
+    manifest.json            column orders, dims, ctrlranges, timesteps, masses, versions, checks;
+                             key f64_actions describes the float64-action files (seeds, sizes,
+                             deviations with float32-rounded actions, the checks of their run).
     exorl/<domain>/fixture_random_policy/buffer/20240101T000000_0_100.npz
                              one 100-step random-policy episode per domain in the ExORL layout.
 
@@ -39,6 +48,12 @@ What the script asserts while recording (all at the recorded k):
 Actions are drawn uniformly from the grid n / 2**23 (n integer, |n| <= 2**23) of [-1, 1]: such
 values are exact in float32 and make ctrl = lo + (a + 1) * ((hi - lo) / 2) exact (equal to a)
 for [-1, 1] ctrlranges, so a Rust port may use either the identity or the affine map there.
+The float64-action files are the exception: their ctrl is that affine map in float64 (not
+always equal to a), so a port must use the affine map, as the spec does.
+
+--f64-only records just the float64-action files and sets the f64_actions key of the existing
+DIR/manifest.json, leaving every other file as it is (a full run writes them all; the seeds
+are fixed, so the older files come out with the same arrays).
 """
 import argparse
 import copy
@@ -64,6 +79,9 @@ SUITE_DIR = Path(dm_control.__file__).resolve().parent / "suite"
 
 T_FIXTURE = 250
 T_EXORL = 100
+T_F64 = 250
+F64_SEED_OFFSET = 70
+F64_KEYS = ("init_state", "actions", "states", "k", "n_substeps", "seed")
 KS = (1.0, 2.0)
 ACTION_GRID = 2 ** 23
 INF = float("inf")
@@ -154,6 +172,18 @@ def ctrl_of(action, ctrlrange):
 
 def draw_actions(rng, t, nu):
     return rng.integers(-ACTION_GRID, ACTION_GRID, size=(t, nu), endpoint=True) / ACTION_GRID
+
+
+def f32_exact(a):
+    return np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64) == a
+
+
+def draw_actions_f64(rng, t, nu):
+    """Uniform float64 actions in [-1, 1], none of them exactly representable in float32."""
+    a = rng.uniform(-1.0, 1.0, size=(t, nu))
+    while np.any(f32_exact(a)):  # practically never: redraw the few exact ones
+        a = np.where(f32_exact(a), rng.uniform(-1.0, 1.0, size=(t, nu)), a)
+    return a
 
 
 def sensor(m, d, name):
@@ -352,8 +382,10 @@ def reset_maze(m, d, rng):
     forward_no_actuation(m, d)
 
 
-def record(domain, k, t_steps, seed):
-    """Returns a dict of arrays (the fixture) for one domain and k."""
+def record(domain, k, t_steps, seed, f64_actions=False):
+    """Returns a dict of arrays (the fixture) for one domain and k, and the (scaled) model.
+
+    `f64_actions`: draw the actions with `draw_actions_f64` instead of on the float32 grid."""
     n_tasks = len(TASKS[domain])
     rng = np.random.default_rng([seed, 1])
     if domain == "point_mass_maze":
@@ -383,7 +415,7 @@ def record(domain, k, t_steps, seed):
     d_fr = mujoco.MjData(m_fr)
     restore(m_fr, d_fr, init_state)
 
-    actions = draw_actions(rng, t_steps, m.nu)
+    actions = (draw_actions_f64 if f64_actions else draw_actions)(rng, t_steps, m.nu)
     ctrls = np.stack([ctrl_of(a, ctrlrange) for a in actions])
     # the fixture's obs: dm_control's own (flattened) observation for the suite domains,
     # the spec layout for the maze; the two agree exactly where both exist (checked above)
@@ -673,11 +705,78 @@ def exorl_episode(domain, out_dir):
     return f
 
 
+def f32_rounded_deviation(domain, m, fx):
+    """Replays fx's actions rounded to float32 from its init_state restored into a fresh MjData.
+
+    Returns (deviation after the first step, max deviation over all steps) from fx["states"]:
+    what an environment that rounds its actions to float32 would get wrong."""
+    m = copy.deepcopy(m)
+    d = mujoco.MjData(m)
+    restore(m, d, fx["init_state"])
+    n_sub = int(fx["n_substeps"])
+    ctrlrange = m.actuator_ctrlrange.copy()
+    rounded = fx["actions"].astype(np.float32).astype(np.float64)
+    devs = []
+    for t, a in enumerate(rounded):
+        step(m, d, ctrl_of(a, ctrlrange), n_sub)
+        devs.append(maxdiff(state_of(d), fx["states"][t + 1]))
+    return devs[0], max(devs)
+
+
+def record_f64(out_dir):
+    """Records the float64-action fixtures (see the module docstring) and returns the manifest
+    entry describing them, with the checks made while recording."""
+    global CHECKS
+    saved, CHECKS = CHECKS, {}
+    files = {}
+    for domain in DOMAINS:
+        files[domain] = {}
+        for k in KS:
+            seed = seed_of(domain, k) + F64_SEED_OFFSET
+            fx, m = record(domain, k, T_F64, seed, f64_actions=True)
+            assert not np.any(f32_exact(fx["actions"])), domain
+            first, worst = f32_rounded_deviation(domain, m, fx)
+            # the fixture must tell float32-rounded actions from float64 ones well above the
+            # replay's exactness (<= 1e-12; the maze, damped and light, diverges least)
+            assert worst > 1e-10, (domain, k, worst)
+            keep = {key: fx[key] for key in F64_KEYS}
+            f = out_dir / f"{domain}_k{k:.1f}_f64.npz"
+            np.savez_compressed(f, **keep)
+            files[domain][f"{k:.1f}"] = {
+                "file": f.name, "seed": seed, "bytes": f.stat().st_size,
+                "state_dev_after_one_step_with_f32_rounded_actions": first,
+                "max_state_dev_with_f32_rounded_actions": worst,
+            }
+            print(f"wrote {f} ({f.stat().st_size} bytes); float32-rounded actions: state off "
+                  f"by {first:.3g} after one step, {worst:.3g} at worst", flush=True)
+    checks = dict(sorted(CHECKS.items()))
+    for name, v in checks.items():
+        if "raw mj_step" in name:
+            assert v == 0.0, (name, v)
+        elif "restored-fresh" in name:
+            assert v <= 1e-9, (name, v)
+    CHECKS = saved
+    return {
+        "what": "trajectories with float64 actions not representable in float32, to check "
+                "that an environment does not round its actions",
+        "T": T_F64,
+        "ks": list(KS),
+        "actions": "numpy default_rng([seed, 1]).uniform(-1, 1) as float64, before the "
+                   "ctrlrange map; entries exactly representable in float32 redrawn (none)",
+        "arrays": list(F64_KEYS),
+        "files": files,
+        "checks_max_abs_diff": checks,
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "tests" / "fixtures" / "dmc"))
     ap.add_argument("--skip-maze-check", action="store_true",
                     help="skip the scripted-controller returns (the slow part of the maze check)")
+    ap.add_argument("--f64-only", action="store_true",
+                    help="record only the float64-action fixtures and set their entry in the "
+                         "existing manifest.json (every other file is left as it is)")
     args = ap.parse_args()
     out_dir = Path(args.out).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -685,6 +784,18 @@ def main():
     import importlib.metadata as md
     dmc_version = md.version("dm-control")
     assert dmc_version == "1.0.50", dmc_version
+
+    if args.f64_only:
+        path = out_dir / "manifest.json"
+        with open(path) as fh:
+            manifest = json.load(fh)
+        manifest["f64_actions"] = record_f64(out_dir)
+        with open(path, "w") as fh:
+            json.dump(manifest, fh, indent=1)
+            fh.write("\n")
+        total = sum(p.stat().st_size for p in out_dir.glob("*_f64.npz"))
+        print(f"total size of the float64-action fixtures: {total} bytes")
+        return
 
     facts = check_model_facts()
     maze = verify_maze(args.skip_maze_check)
@@ -753,6 +864,7 @@ def main():
         manifest["domains"][domain] = entry
     manifest["maze_verification"] = maze
     manifest["checks_max_abs_diff"] = dict(sorted(CHECKS.items()))
+    manifest["f64_actions"] = record_f64(out_dir)
 
     # limits the checks must meet
     for name, v in CHECKS.items():

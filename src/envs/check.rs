@@ -36,15 +36,16 @@ impl CheckReport {
     }
 }
 
-/// Draws a uniformly random action from a space.
+/// Draws a uniformly random action from a space. Continuous components are drawn as `f32` (so
+/// a dataset row stores exactly the action the environment was given) and widened exactly.
 pub fn random_action(space: &ActionSpace, rng: &mut impl rand::Rng) -> Action {
     match space {
         ActionSpace::Discrete(n) => Action::Discrete(rng.random_range(0..*n)),
-        ActionSpace::Continuous { low, high, .. } => Action::Continuous(
-            low.iter()
+        ActionSpace::Continuous { low, high, .. } => Action::from_f32(
+            &low.iter()
                 .zip(high)
                 .map(|(&l, &h)| l + (h - l) * rng.random::<f32>())
-                .collect(),
+                .collect::<Vec<f32>>(),
         ),
     }
 }

@@ -2,7 +2,8 @@
 //! parity against reference implementations.
 //!
 //! Input: `{"state": [f64…], "actions": [a, …]}` with `a` an integer for discrete action spaces
-//! and an array of numbers for continuous ones. Output: `{"steps": [{"observation": […],
+//! and an array of numbers for continuous ones; numbers are read as the nearest `f64` and reach
+//! the environment unrounded. Output: `{"steps": [{"observation": […],
 //! "reward": r, "terminated": b, "truncated": b, "state": […], "task_rewards": {"task": r, …}},
 //! …]}`, one entry per action; `state` is the state after the step.
 
@@ -45,7 +46,8 @@ pub struct ReplayOutput {
     pub steps: Vec<ReplayStep>,
 }
 
-/// Parses one JSON action for a space, with an error naming its position.
+/// Parses one JSON action for a space, with an error naming its position. A continuous
+/// component is the number's nearest `f64` (no rounding to `f32`).
 pub fn parse_action(
     space: &ActionSpace,
     value: &serde_json::Value,
@@ -62,8 +64,8 @@ pub fn parse_action(
                 .as_array()
                 .ok_or_else(|| bad("expected an array of numbers for a continuous action space"))?;
             arr.iter()
-                .map(|x| x.as_f64().map(|v| v as f32))
-                .collect::<Option<Vec<f32>>>()
+                .map(|x| x.as_f64())
+                .collect::<Option<Vec<f64>>>()
                 .map(Action::Continuous)
                 .ok_or_else(|| bad("expected an array of numbers"))
         }
@@ -114,4 +116,90 @@ pub fn replay(env: &mut dyn ContextualEnv, input: &ReplayInput, seed: u64) -> Re
         state = next_state;
     }
     Ok(ReplayOutput { steps })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::envs::{DynamicsContext, EnvSpec, ObservationSpace, Step};
+
+    /// Remembers every action it is given; its state is the last continuous action.
+    struct Echo {
+        spec: EnvSpec,
+        state: Vec<f64>,
+        seen: Vec<Action>,
+    }
+
+    impl Echo {
+        fn new() -> Echo {
+            Echo {
+                spec: EnvSpec {
+                    name: "Echo".into(),
+                    observation_space: ObservationSpace::Box {
+                        low: vec![-1.0],
+                        high: vec![1.0],
+                    },
+                    action_space: ActionSpace::Continuous {
+                        dim: 1,
+                        low: vec![-1.0],
+                        high: vec![1.0],
+                    },
+                    max_episode_steps: 10,
+                    state_dim: 1,
+                    tasks: vec!["default".into()],
+                },
+                state: vec![0.0],
+                seen: Vec::new(),
+            }
+        }
+    }
+
+    impl ContextualEnv for Echo {
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn dynamics(&self) -> DynamicsContext {
+            DynamicsContext::default()
+        }
+        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+            vec![0.0]
+        }
+        fn step(&mut self, action: &Action) -> Result<Step> {
+            if let Action::Continuous(v) = action {
+                self.state = v.clone();
+            }
+            self.seen.push(action.clone());
+            Ok(Step {
+                observation: vec![0.0],
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+            })
+        }
+        fn state(&self) -> Vec<f64> {
+            self.state.clone()
+        }
+        fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>> {
+            self.state = state.to_vec();
+            Ok(vec![0.0])
+        }
+        fn task_reward(&self, _task: &str, _tr: &Transition<'_>) -> Result<f64> {
+            Ok(0.0)
+        }
+    }
+
+    #[test]
+    fn a_json_action_reaches_the_env_as_the_nearest_f64() {
+        // 0.1 and 1/3 are not f32 values: an f32 round trip would change them.
+        assert_ne!(f64::from(0.1f32), 0.1);
+        let text = r#"{"state": [0.0], "actions": [[0.1], [0.3333333333333333], [-0.7]]}"#;
+        let input: ReplayInput = serde_json::from_str(text).unwrap();
+        let mut env = Echo::new();
+        let out = replay(&mut env, &input, 0).unwrap();
+        let want = [0.1, 1.0 / 3.0, -0.7];
+        let seen: Vec<Action> = want.iter().map(|&a| Action::Continuous(vec![a])).collect();
+        assert_eq!(env.seen, seen, "the env got the f64 values, bit for bit");
+        let states: Vec<f64> = out.steps.iter().map(|s| s.state[0]).collect();
+        assert_eq!(states, want);
+    }
 }

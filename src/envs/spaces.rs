@@ -35,7 +35,8 @@ impl ActionSpace {
 
     /// Converts a stored action row (see [`ActionSpace::width`]) into an [`Action`].
     ///
-    /// Discrete rows hold the index as a float; it must be an integer in range.
+    /// Discrete rows hold the index as a float; it must be an integer in range. Continuous rows
+    /// are widened to `f64` exactly.
     pub fn action_from_row(&self, row: &[f32]) -> Option<Action> {
         match self {
             ActionSpace::Discrete(n) => {
@@ -46,7 +47,7 @@ impl ActionSpace {
                 Some(Action::Discrete(v as usize))
             }
             ActionSpace::Continuous { dim, .. } => {
-                (row.len() == *dim).then(|| Action::Continuous(row.to_vec()))
+                (row.len() == *dim).then(|| Action::from_f32(row))
             }
         }
     }
@@ -120,21 +121,33 @@ impl ObservationSpace {
 }
 
 /// One action: an index for discrete spaces, a vector for continuous ones.
+///
+/// Continuous actions are `f64`, the precision the simulators compute in (MuJoCo's `ctrl`), so
+/// an environment never rounds what it is given. An `f32` agent output converts exactly
+/// ([`Action::from_f32`]); dataset rows stay `f32` ([`Action::to_row`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Action {
     /// A discrete action index.
     Discrete(usize),
-    /// A continuous action vector.
-    Continuous(Vec<f32>),
+    /// A continuous action vector, `[A]`.
+    Continuous(Vec<f64>),
 }
 
 impl Action {
-    /// The action as a dataset row (see [`ActionSpace::width`]).
+    /// A continuous action from an `f32` vector (a network output, a stored row), `[A]`; the
+    /// widening to `f64` is exact.
+    pub fn from_f32(values: &[f32]) -> Action {
+        Action::Continuous(values.iter().map(|&x| f64::from(x)).collect())
+    }
+
+    /// The action as a dataset row (see [`ActionSpace::width`]). Continuous components are
+    /// rounded to the nearest `f32` (exact for actions made by [`Action::from_f32`], which is
+    /// how fpmem's agents and collectors act).
     pub fn to_row(&self) -> Vec<f32> {
         match self {
             Action::Discrete(i) => vec![*i as f32],
-            Action::Continuous(v) => v.clone(),
+            Action::Continuous(v) => v.iter().map(|&x| x as f32).collect(),
         }
     }
 }

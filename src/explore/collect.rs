@@ -74,7 +74,7 @@ impl<B: AutodiffBackend> Explorer for RndAgent<B> {
     }
 
     fn act(&mut self, obs: &[f32]) -> Result<Action> {
-        Ok(Action::Continuous(RndAgent::act(self, obs)?))
+        Ok(Action::from_f32(&RndAgent::act(self, obs)?))
     }
 
     fn observe(&mut self, step: &Step) -> Result<()> {

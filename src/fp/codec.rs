@@ -125,9 +125,12 @@ impl IoCodec {
     /// Decodes a continuous network action in `[-1, 1]` into environment units.
     pub fn decode_continuous(&self, a: &[f32]) -> Action {
         match &self.action {
-            ActionCodec::Scale(v) => {
-                Action::Continuous(a.iter().zip(v).map(|(x, (c, h))| c + h * x).collect())
-            }
+            ActionCodec::Scale(v) => Action::Continuous(
+                a.iter()
+                    .zip(v)
+                    .map(|(x, (c, h))| f64::from(c + h * x))
+                    .collect(),
+            ),
             ActionCodec::OneHot(_) => Action::Discrete(argmax(a)),
         }
     }

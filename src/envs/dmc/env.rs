@@ -194,8 +194,7 @@ impl DmcEnv {
         let Action::Continuous(a) = action else {
             unreachable!("validate_action accepts only continuous actions here");
         };
-        let a: Vec<f64> = a.iter().map(|&x| x as f64).collect();
-        Ok(self.physics.map_action(&a))
+        Ok(self.physics.map_action(a))
     }
 
     fn task_index(&self, task: &str) -> Result<usize> {

@@ -219,10 +219,10 @@ impl Physics {
     /// One control step (§2.3) from an action in `[-1, 1]^nu`: [`map_action`](Self::map_action)
     /// written straight into `ctrl` (no allocation), `mj_step` × substeps, then `mj_step1`. The
     /// caller checks the width.
-    pub fn step_action(&mut self, action: &[f32]) {
+    pub fn step_action(&mut self, action: &[f64]) {
         let ctrl = self.data.ctrl_mut();
         for ((c, &a), r) in ctrl.iter_mut().zip(action).zip(&self.ctrlrange) {
-            *c = to_ctrl(r, a as f64);
+            *c = to_ctrl(r, a);
         }
         for _ in 0..self.n_substeps {
             self.data.step();

@@ -7,8 +7,13 @@
 //! truncates at step `L`.
 //!
 //! Arithmetic: numpy ≥ 2 computes the torque term `3·u` and the control cost `0.001·u²` in
-//! float32 when the action is a float32 array; this port does the same, so it is bit-exact
-//! with popgym 1.0.7 for float32 actions.
+//! the action array's dtype: float32 for a float32 action (the action space's dtype), float64
+//! for a float64 one. This port follows the value it is given: an action exactly representable
+//! in `f32` (every `f32` agent output) takes the float32 arithmetic, so it is bit-exact with
+//! popgym 1.0.7 for float32 actions; any other value takes the float64 arithmetic, unrounded.
+//! (A float64 array holding `f32`-exact values is the one case where numpy would use float64
+//! and this port float32; the two differ by at most one float32 rounding of `3·u` and
+//! `0.001·u²`.)
 
 use crate::envs::numpy_rng::NumpyRng;
 use crate::envs::{
@@ -49,8 +54,10 @@ pub struct Pendulum {
     spec: EnvSpec,
     dynamics: DynamicsContext,
     noise_sigma: f64,
+    /// `3 / (m l²)` in float64 (multiplying a float64 u).
+    torque_coef: f64,
     /// `3 / (m l²)` as numpy would promote it: a float32 constant multiplying a float32 u.
-    torque_coef: f32,
+    torque_coef_f32: f32,
     state: [f64; 2],
     steps: usize,
     running: bool,
@@ -90,7 +97,8 @@ impl Pendulum {
             spec,
             dynamics,
             noise_sigma: if noisy { difficulty.noise_sigma() } else { 0.0 },
-            torque_coef: (3.0 / (MASS * k * LENGTH * LENGTH)) as f32,
+            torque_coef: 3.0 / (MASS * k * LENGTH * LENGTH),
+            torque_coef_f32: (3.0 / (MASS * k * LENGTH * LENGTH)) as f32,
             state: [0.0; 2],
             steps: 0,
             running: false,
@@ -98,16 +106,28 @@ impl Pendulum {
         })
     }
 
-    fn clipped(u: f32) -> f32 {
-        u.clamp(-MAX_TORQUE, MAX_TORQUE)
+    /// `u` as an `f32` when it is exactly one (then numpy's float32 arithmetic applies).
+    fn exact_f32(u: f64) -> Option<f32> {
+        let v = u as f32;
+        (f64::from(v) == u).then_some(v)
     }
 
-    /// gymnasium's cost of being in `state` and applying (clipped) torque `u`.
-    pub fn cost(state: &[f64], u: f32) -> f64 {
-        let u = Self::clipped(u);
+    /// gymnasium's cost of being in `state` and applying torque `u` (clipped to ±2), in the
+    /// precision of `u` (see the module docs).
+    pub fn cost(state: &[f64], u: f64) -> f64 {
         let th = angle_normalize(state[0]);
         let thdot = state[1];
-        th * th + 0.1 * (thdot * thdot) + (0.001f32 * (u * u)) as f64
+        let control = match Self::exact_f32(u) {
+            Some(u) => {
+                let u = u.clamp(-MAX_TORQUE, MAX_TORQUE);
+                (0.001f32 * (u * u)) as f64
+            }
+            None => {
+                let u = u.clamp(-(MAX_TORQUE as f64), MAX_TORQUE as f64);
+                0.001 * (u * u)
+            }
+        };
+        th * th + 0.1 * (thdot * thdot) + control
     }
 
     /// popgym's scaled reward for a cost.
@@ -115,11 +135,14 @@ impl Pendulum {
         ((-cost + HALF_COST) / HALF_COST) / self.spec.max_episode_steps as f64
     }
 
-    /// One semi-implicit Euler step from `state` with torque `u` (clipped to ±2).
-    pub fn transition(&self, state: &[f64; 2], u: f32) -> [f64; 2] {
-        let u = Self::clipped(u);
+    /// One semi-implicit Euler step from `state` with torque `u` (clipped to ±2), in the
+    /// precision of `u` (see the module docs).
+    pub fn transition(&self, state: &[f64; 2], u: f64) -> [f64; 2] {
         let [th, thdot] = *state;
-        let torque = (self.torque_coef * u) as f64;
+        let torque = match Self::exact_f32(u) {
+            Some(u) => (self.torque_coef_f32 * u.clamp(-MAX_TORQUE, MAX_TORQUE)) as f64,
+            None => self.torque_coef * u.clamp(-(MAX_TORQUE as f64), MAX_TORQUE as f64),
+        };
         let newthdot = (thdot + (3.0 * G / (2.0 * LENGTH) * th.sin() + torque) * DT)
             .clamp(-MAX_SPEED, MAX_SPEED);
         [th + newthdot * DT, newthdot]
@@ -138,7 +161,7 @@ impl Pendulum {
         obs
     }
 
-    fn torque(action: &Action) -> f32 {
+    fn torque(action: &Action) -> f64 {
         match action {
             Action::Continuous(v) => v[0],
             Action::Discrete(_) => 0.0,
