@@ -220,7 +220,7 @@ fn tiny_fb(codec: &IoCodec) -> FbConfig {
         codec.obs_width(),
         codec.action_width(),
         codec.obs_width(),
-        memory,
+        memory.into(),
     )
     .with_discrete_actions(codec.discrete_actions())
     .with_d_latent(8)

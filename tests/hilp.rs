@@ -119,7 +119,7 @@ fn tiny_hilp(codec: &IoCodec) -> HilpConfig {
         codec.obs_width(),
         codec.action_width(),
         codec.obs_width(),
-        memory,
+        memory.into(),
     )
     .with_discrete_actions(codec.discrete_actions())
     .with_d_latent(8)

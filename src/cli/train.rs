@@ -26,7 +26,11 @@ pub struct TrainArgs {
     /// Environment (overrides the configuration).
     #[arg(long)]
     pub env: Option<String>,
-    /// Memory model: gru, s4d, transformer, stack, none (overrides the configuration).
+    /// Memory model: gru, s4d, transformer, stack, none (overrides the configuration). With
+    /// fb / hilp, `stack` is the paper's FB-stack / HILP-stack: MLPs over the raw stack of the
+    /// last 4 observations (o_0 repeated before the episode start), only the current action in
+    /// F, none in π (`stack_variant = "tokens"` in the TOML config: the former 4-token stack
+    /// inside FB-M's scaffold).
     #[arg(long)]
     pub memory: Option<MemoryKind>,
     /// Learning steps (overrides the configuration).

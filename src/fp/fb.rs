@@ -1,40 +1,50 @@
-//! FB with memory (FB-M), `algorithms.md` §5 — forward–backward representations whose forward
-//! map F and actor π condition on a memory of (observation, action) pairs.
+//! FB with memory (FB-M, the paper §5) and the FB-stack baseline (§6) — forward–backward
+//! representations whose forward map F and actor π condition on the history, read by one of
+//! the two encoders of [`super::history`].
 //!
-//! Networks (§5): `F_k(X, z) = FHead_k(concat(MemEnc_F(X), Pre_Fz(concat(o_last, z))))` for two
-//! heads k = 1, 2 sharing one memory; `B(g) = BNet(g)` on the single next observation (no memory);
-//! `π(Y, z) = tanh(ActorHead(concat(MemEnc_π(Y), Pre_πz(concat(o_last, z)))))`. F̄ and B̄ are
-//! Polyak targets (τ = 0.01 every update); there is no target actor.
+//! Networks: `F_k(·, z) = FHead_k(concat(Enc_F(·), Pre_Fz(concat(o_z, z))))` for two heads
+//! k = 1, 2 sharing one encoder; `B(g) = BNet(g)` on the single next observation (no memory);
+//! `π(·, z) = ActorHead(concat(Enc_π(·), Pre_πz(concat(o_z, z))))` with a tanh output. F̄ and B̄
+//! are Polyak targets (τ = 0.01 every update); there is no target actor.
 //!
-//! Windows (§5): the critic pairs each observation with the action taken at it,
-//! `X_t = concat(O_t, A_t)`; the actor pairs it with the previous action,
-//! `Y_{t+1} = concat(O_{t+1}, A_t)`; the next-critic input substitutes the new action last,
-//! `X'_{t+1}(a') = concat(O_{t+1}, [a_{t−L+2}, …, a_t, a'])`.
+//! - **FB-M** (`HistoryConfig::Memory`): `Enc = MemEnc` over (observation, action) windows and
+//!   `o_z` the newest observation. The critic pairs each observation with the action taken at
+//!   it, `X_t = concat(O_t, A_t)`; the actor pairs it with the previous action,
+//!   `Y_{t+1} = concat(O_{t+1}, A_t)`; the next-critic input substitutes the new action last,
+//!   `X'_{t+1}(a') = concat(O_{t+1}, [a_{t−L+2}, …, a_t, a'])`. The actor is trained on the
+//!   next window: the loss is `−mean min_k F_k(X'_{t+1}(a), z)ᵀz`, `a ~ π(Y_{t+1}, z)`.
+//! - **FB-stack** (`HistoryConfig::Stack`, the authors' FB with 4 frames): `Enc_F =
+//!   Pre_sa(concat(s, a))`, `Enc_π = Pre_s(s)` and `o_z = s` for the raw 4-frame observation
+//!   stack `s` ([`super::stack`]): F sees only the current action, π none. The actor is trained
+//!   on `s_t` (`a ~ π(s_t, z)`, loss `−mean min_k F_k(s_t, a, z)ᵀz`); the target's next action is
+//!   `a' ~ π(s_{t+1}, z)`, scored by `F̄(s_{t+1}, a', z)`.
 //!
 //! One update (§5.3): sample z (§5.1), the FB loss with the target min over heads plus λ·the
-//! orthonormality loss on F ∪ B, then the actor loss `−mean min_k F_k(X'(a), z)ᵀz` on π only
-//! (F gets gradients but is not stepped), element-wise gradient clamp ±1, Polyak targets.
+//! orthonormality loss on F ∪ B, then the actor loss on π only (F gets gradients but is not
+//! stepped), element-wise gradient clamp `grad_clamp` (FB-M ±1, FB-stack none), Polyak targets.
 //!
-//! Two equivalences keep the update cheap without changing its value. The target's next action
-//! and the actor loss's action are the same actor on the same window `Y_{t+1}` (π is stepped
-//! only after both), so one tracked pass `π(Y_{t+1}, z)` serves both (detached for the
+//! Two equivalences keep the FB-M update cheap without changing its value. The target's next
+//! action and the actor loss's action are the same actor on the same window `Y_{t+1}` (π is
+//! stepped only after both), so one tracked pass `π(Y_{t+1}, z)` serves both (detached for the
 //! target). And since `a` enters `X'(a)` only at the newest token, the actor loss scores F with
 //! detached parameters as a sequence pass over the first `L − 1` tokens plus one tracked memory
 //! step ([`ForwardNet::forward_last_tracked`]): its backward pass runs through one step of F's
 //! memory instead of `L`, and F receives no gradient from it (it is not stepped by it).
 //!
-//! Discrete actions (§11): no actor; `π(z) = argmax_a min_k F_k(X(a), z)ᵀz` over candidate
-//! actions substituted for the last action of the critic window; the target averages the
-//! candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`.
+//! Discrete actions (§11): no actor; `π(z) = argmax_a min_k F_k(·, a)ᵀz`, and the target
+//! averages the candidates' F̄ with Boltzmann weights `softmax(min_k F̄_k(·, a)ᵀz / 100)`. FB-M
+//! scores each candidate by substituting it for the last action of the critic window; the
+//! memory-free FB-stack F takes no action and outputs `d·|A|` values, reshaped to `[N, d, |A|]`
+//! (one pass for all candidates).
 
-use super::encoder::{MemEnc, MemEncConfig};
 use super::fb_loss::fb_loss;
+use super::history::{HistoryConfig, HistoryEnc, Read};
 use super::losses::{SquareMeans, fb_infer_z, sphere_normalize};
 use super::nets::{BNet, BNetConfig, Head, HeadConfig, Pre, PreConfig, smoothed_sample};
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
-use crate::memory::{AnyState, MemoryConfig};
+use crate::memory::AnyState;
 use crate::optim::Adam;
 use crate::profile;
 use crate::{Error, Result};
@@ -59,8 +69,9 @@ pub struct FbConfig {
     pub goal_dim: usize,
     /// `Some(n)` for `n` discrete actions (no actor, §11), `None` for continuous actions.
     pub discrete_actions: Option<usize>,
-    /// Memory core of F and π (its input width must be `d_model`).
-    pub memory: MemoryConfig,
+    /// How F and π read the history: a memory core (FB-M; its input width must be `d_model`)
+    /// or the raw frame stack (FB-stack).
+    pub history: HistoryConfig,
     /// Latent dimension d.
     #[config(default = 50)]
     pub d_latent: usize,
@@ -102,36 +113,126 @@ pub struct FbConfig {
     pub boltzmann_temperature: f64,
 }
 
-/// The forward map: a shared history encoder and two heads.
+/// The forward map F (or HILP's ψ): a shared encoder, a z-branch and two heads.
 #[derive(Module, Debug)]
 pub struct ForwardNet<B: Backend> {
-    enc: MemEnc<B>,
+    enc: HistoryEnc<B>,
     pre_z: Pre<B>,
     heads: Vec<Head<B>>,
+    /// `|A|` when the heads output `d·|A|` values, one `d`-vector per discrete action (the
+    /// memory-free FB-stack F, §11); 0 when F takes the action as an input.
+    per_action: usize,
 }
 
 impl<B: Backend> ForwardNet<B> {
-    /// `x: [N, L, n_o + n_a]` critic windows, `first_step: [N]`, `obs_last: [N, n_o]`,
-    /// `z: [N, d]` → `(F_1, F_2)`, each `[N, d]`.
+    /// `(F_1, F_2)` of the critic windows `obs: [N, L, n_o]`, `actions: [N, L, n_a]` (the
+    /// action taken at each observation; FB-stack reads only the newest, `a_t`),
+    /// `first_step: [N]`, `z: [N, d]`; each `[N, d]`. With per-action outputs the entries of
+    /// the one-hot action `a_t` are selected.
+    ///
+    /// # Errors
+    /// Shape errors of the encoder.
     pub fn forward(
         &self,
-        x: Tensor<B, 3>,
+        obs: Tensor<B, 3>,
+        actions: Tensor<B, 3>,
         first_step: Tensor<B, 1, Int>,
-        obs_last: Tensor<B, 2>,
         z: Tensor<B, 2>,
     ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
-        let h = history_and_task(&self.enc, &self.pre_z, x, first_step, obs_last, z)?;
-        Ok((self.heads[0].forward(h.clone()), self.heads[1].forward(h)))
+        let a_t = last(actions.clone());
+        let read = self.enc.read(obs, actions, first_step)?;
+        let (f1, f2) = self.head_outputs(read, z);
+        match self.per_action {
+            0 => Ok((f1, f2)),
+            k => {
+                let [n, dk] = f1.dims();
+                let pick = |f: Tensor<B, 2>| {
+                    (f.reshape([n, dk / k, k]) * a_t.clone().reshape([n, 1, k]))
+                        .sum_dim(2)
+                        .reshape([n, dk / k])
+                };
+                Ok((pick(f1), pick(f2)))
+            }
+        }
     }
 
-    /// `(F_1, F_2)` of the window `prefix ⊕ (obs_last, a)` for the actor loss (§5.3), where
-    /// only the newest action `a: [N, n_a]` needs a gradient: `prefix: [N, L − 1, n_o + n_a]`
-    /// (`None` when `L = 1`), `first_step: [N]`, `obs_last: [N, n_o]`, `z: [N, d]`.
+    /// `(F_1, F_2)` of every candidate action `0..k` at the newest step of the critic windows
+    /// (`obs: [N, L, n_o]`, `actions: [N, L, n_a]` whose newest row is replaced, `first_step:
+    /// [N]`, `z: [N, d]`), each `[k, N, d]`: FB-M substitutes each one-hot candidate for the
+    /// last action of the window; FB-stack's per-action outputs give all `k` in one pass.
+    ///
+    /// # Errors
+    /// Shape errors of the encoder.
+    pub fn forward_candidates(
+        &self,
+        obs: Tensor<B, 3>,
+        actions: Tensor<B, 3>,
+        first_step: Tensor<B, 1, Int>,
+        z: Tensor<B, 2>,
+        k: usize,
+    ) -> Result<(Tensor<B, 3>, Tensor<B, 3>)> {
+        let [n, _, _] = obs.dims();
+        let [_, d] = z.dims();
+        if self.per_action == k {
+            let read = self.enc.read(obs, actions, first_step)?;
+            let (f1, f2) = self.head_outputs(read, z);
+            // [N, d·k] → [N, d, k] → [k, N, d].
+            let all = |f: Tensor<B, 2>| f.reshape([n, d, k]).permute([2, 0, 1]);
+            return Ok((all(f1), all(f2)));
+        }
+        let dev = obs.device();
+        let candidates = (0..k)
+            .map(|c| {
+                let onehot =
+                    Tensor::<B, 1, Int>::from_data(TensorData::new(vec![c as i64; n], [n]), &dev)
+                        .one_hot::<2>(k)
+                        .float();
+                shift_in(actions.clone(), onehot)
+            })
+            .collect();
+        let (f1, f2) = self.forward(
+            obs.repeat_dim(0, k),
+            Tensor::cat(candidates, 0),
+            first_step.repeat_dim(0, k),
+            z.repeat_dim(0, k),
+        )?;
+        Ok((f1.reshape([k, n, d]), f2.reshape([k, n, d])))
+    }
+
+    /// `(F_1, F_2)` of the actor loss for the new action `a: [N, n_a]` (which alone needs a
+    /// gradient; F's parameters are detached, the actor step does not train F), each `[N, d]`:
+    ///
+    /// - FB-M: on the next window `X'_{t+1}(a)` through [`forward_last_tracked`](Self::forward_last_tracked);
+    /// - FB-stack: `F(s_t, a, z)` on the current stack.
+    ///
+    /// # Errors
+    /// Shape errors of the encoder.
+    pub(crate) fn actor_loss_forward(
+        &self,
+        w: &UpdateWindows<B>,
+        a: Tensor<B, 2>,
+        z: Tensor<B, 2>,
+    ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
+        if self.enc.is_stack() {
+            let f = self.clone().no_grad();
+            return f.forward(w.o.clone(), shift_in(w.a.clone(), a), w.first.clone(), z);
+        }
+        let prefix = shifted_prefix(w.o_next.clone(), w.a.clone());
+        let obs_last = last(w.o_next.clone());
+        self.forward_last_tracked(prefix, a, w.first_next.clone(), obs_last, z)
+    }
+
+    /// FB-M: `(F_1, F_2)` of the window `prefix ⊕ (obs_last, a)` for the actor loss (§5.3),
+    /// where only the newest action `a: [N, n_a]` needs a gradient: `prefix: [N, L − 1, n_o +
+    /// n_a]` (`None` when `L = 1`), `first_step: [N]`, `obs_last: [N, n_o]`, `z: [N, d]`.
     ///
     /// F's parameters are detached (the actor step does not train F), so the memory's pass over
     /// `prefix` is untracked and the backward pass runs through one memory step and the heads
     /// instead of the whole window; the values are [`forward`](Self::forward)'s up to the
     /// memory's step ≡ sequence rounding.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for the stack encoder (it has no memory to split).
     pub fn forward_last_tracked(
         &self,
         prefix: Option<Tensor<B, 3>>,
@@ -141,11 +242,20 @@ impl<B: Backend> ForwardNet<B> {
         z: Tensor<B, 2>,
     ) -> Result<(Tensor<B, 2>, Tensor<B, 2>)> {
         let f = self.clone().no_grad();
+        let HistoryEnc::Memory(enc) = &f.enc else {
+            return Err(Error::InvalidConfig(
+                "the split actor-loss pass is for a memory encoder, not the frame stack".into(),
+            ));
+        };
         let token = Tensor::cat(vec![obs_last.clone(), a], 1);
-        let e = f.enc.forward_window_split(prefix, token, first_step)?;
-        let c = f.pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
-        let h = Tensor::cat(vec![e, c], 1);
-        Ok((f.heads[0].forward(h.clone()), f.heads[1].forward(h)))
+        let e = enc.forward_window_split(prefix, token, first_step)?;
+        Ok(f.head_outputs(Read { e, obs: obs_last }, z))
+    }
+
+    /// The two heads on `concat(e, Pre_z(concat(o_z, z)))`.
+    fn head_outputs(&self, read: Read<B>, z: Tensor<B, 2>) -> (Tensor<B, 2>, Tensor<B, 2>) {
+        let h = task_input(&self.pre_z, read, z);
+        (self.heads[0].forward(h.clone()), self.heads[1].forward(h))
     }
 }
 
@@ -158,19 +268,12 @@ pub fn shifted_prefix<B: Backend>(o: Tensor<B, 3>, a: Tensor<B, 3>) -> Option<Te
     (l > 1).then(|| pairs(o.slice([0..n, 0..l - 1]), a.slice([0..n, 1..l])))
 }
 
-/// The input both F and π give their heads (§5): `concat(MemEnc(window), Pre_z(concat(o_last,
-/// z)))`, `[N, 2w]` — the memory never sees z, the z-branch sees only the newest observation.
-fn history_and_task<B: Backend>(
-    enc: &MemEnc<B>,
-    pre_z: &Pre<B>,
-    window: Tensor<B, 3>,
-    first_step: Tensor<B, 1, Int>,
-    obs_last: Tensor<B, 2>,
-    z: Tensor<B, 2>,
-) -> Result<Tensor<B, 2>> {
-    let e = enc.forward_window(window, first_step)?;
-    let c = pre_z.forward(Tensor::cat(vec![obs_last, z], 1));
-    Ok(Tensor::cat(vec![e, c], 1))
+/// The input both F and π give their heads: `concat(e, Pre_z(concat(o_z, z)))`, `[N, 2w]` —
+/// the encoder never sees z; the z-branch sees the newest observation (FB-M) or the stack
+/// (FB-stack).
+fn task_input<B: Backend>(pre_z: &Pre<B>, read: Read<B>, z: Tensor<B, 2>) -> Tensor<B, 2> {
+    let c = pre_z.forward(Tensor::cat(vec![read.obs, z], 1));
+    Tensor::cat(vec![read.e, c], 1)
 }
 
 /// F and B together: one optimiser steps both.
@@ -182,63 +285,136 @@ pub struct FbNets<B: Backend> {
     pub b: BNet<B>,
 }
 
-/// The actor π(Y, z).
+/// The actor π.
 #[derive(Module, Debug)]
 pub struct ActorNet<B: Backend> {
-    enc: MemEnc<B>,
+    enc: HistoryEnc<B>,
     pre_z: Pre<B>,
     head: Head<B>,
 }
 
 impl<B: Backend> ActorNet<B> {
-    /// `y: [N, L, n_o + n_a]` actor windows (pairs `(o_k, a_{k−1})`), `first_step: [N]`,
-    /// `obs_last: [N, n_o]`, `z: [N, d]` → the deterministic action `μ: [N, n_a]` in `[-1, 1]`.
+    /// The deterministic action `μ: [N, n_a]` in `[-1, 1]` on actor windows `obs: [N, L, n_o]`
+    /// with `prev_actions: [N, L, n_a]` (the action taken before each observation, pairs
+    /// `(o_k, a_{k−1})`; FB-stack reads no action), `first_step: [N]`, `z: [N, d]`.
+    ///
+    /// # Errors
+    /// Shape errors of the encoder.
     pub fn forward(
         &self,
-        y: Tensor<B, 3>,
+        obs: Tensor<B, 3>,
+        prev_actions: Tensor<B, 3>,
         first_step: Tensor<B, 1, Int>,
-        obs_last: Tensor<B, 2>,
         z: Tensor<B, 2>,
     ) -> Result<Tensor<B, 2>> {
-        let h = history_and_task(&self.enc, &self.pre_z, y, first_step, obs_last, z)?;
-        Ok(self.head.forward(h))
+        let read = self.enc.read(obs, prev_actions, first_step)?;
+        Ok(self.head.forward(task_input(&self.pre_z, read, z)))
     }
 
-    /// `π(Y_{t+1}, z)` on the next actor window `pairs(o_next, a)` (`o_next: [N, L, n_o]`,
-    /// `a: [N, L, n_a]`, `first_next: [N]`, `z: [N, d]`) → `[N, n_a]`: the one pass whose
-    /// action serves both the target (detached) and the actor loss (see the module docs).
-    pub(crate) fn forward_next(
+    /// One carried evaluation step (§9): the token `(obs, prev_action)` (`[N, n_o]`,
+    /// `[N, n_a]`) from `state`; returns `([N, n_a], state)`.
+    ///
+    /// # Errors
+    /// Shape errors, or a state of the other encoder.
+    pub fn step(
         &self,
-        o_next: Tensor<B, 3>,
-        a: Tensor<B, 3>,
-        first_next: Tensor<B, 1, Int>,
+        obs: Tensor<B, 2>,
+        prev_action: Tensor<B, 2>,
         z: Tensor<B, 2>,
-    ) -> Result<Tensor<B, 2>> {
-        let last_next = last(o_next.clone());
-        self.forward(pairs(o_next, a), first_next, last_next, z)
+        state: AnyState<B>,
+    ) -> Result<(Tensor<B, 2>, AnyState<B>)> {
+        let (read, state) = self.enc.step(obs, prev_action, state)?;
+        Ok((self.head.forward(task_input(&self.pre_z, read, z)), state))
     }
 }
 
-/// The widths of the windowed networks F / ψ and π (shared by FB and HILP, whose successor
-/// net ψ has exactly F's architecture, `algorithms.md` §7.2).
+impl<B: AutodiffBackend> ActorNet<B> {
+    /// The actor's two actions of an update, `[N, n_a]` each: the target's next action `μ'`
+    /// (no gradient, inner backend) and the actor loss's action `μ` (tracked).
+    ///
+    /// - FB-M: both are `π(Y_{t+1}, z)` on the next window — one tracked pass (module docs);
+    /// - FB-stack: `μ' = π(s_{t+1}, z)`, `μ = π(s_t, z)` (the actor is trained on `s_t`).
+    ///
+    /// # Errors
+    /// Shape errors of the encoder.
+    pub(crate) fn update_actions(
+        &self,
+        w: &UpdateWindows<B>,
+        z: Tensor<B, 2>,
+    ) -> Result<(Tensor<B::InnerBackend, 2>, Tensor<B, 2>)> {
+        if self.enc.is_stack() {
+            let next = self.valid().forward(
+                w.o_next.clone().inner(),
+                w.a.clone().inner(),
+                w.first_next.clone().inner(),
+                z.clone().inner(),
+            )?;
+            let now = self.forward(w.o.clone(), w.a.clone(), w.first.clone(), z)?;
+            return Ok((next, now));
+        }
+        let mu = self.forward(w.o_next.clone(), w.a.clone(), w.first_next.clone(), z)?;
+        Ok((mu.clone().inner(), mu))
+    }
+}
+
+/// The windows of one update (`algorithms.md` §2.2) with the episode step of each first row.
+#[derive(Debug, Clone)]
+pub(crate) struct UpdateWindows<B: Backend> {
+    /// `O_t`, `[N, L, n_o]`.
+    pub(crate) o: Tensor<B, 3>,
+    /// `O_{t+1}`, `[N, L, n_o]`.
+    pub(crate) o_next: Tensor<B, 3>,
+    /// `A_t`, `[N, L, n_a]`: the critic's actions on `O_t`, the actor's previous actions on
+    /// `O_{t+1}`.
+    pub(crate) a: Tensor<B, 3>,
+    /// `t − L + 1`, `[N]`.
+    pub(crate) first: Tensor<B, 1, Int>,
+    /// `t − L + 2`, `[N]`.
+    pub(crate) first_next: Tensor<B, 1, Int>,
+}
+
+impl<B: Backend> UpdateWindows<B> {
+    /// The windows of a batch.
+    pub(crate) fn of(batch: &UpdateBatch<B>) -> Self {
+        let [_, l, _] = batch.observations.dims();
+        UpdateWindows {
+            o: batch.observations.clone(),
+            o_next: batch.next_observations.clone(),
+            a: batch.actions.clone(),
+            first: batch.positions.clone().sub_scalar(l as i64),
+            first_next: batch.next_positions.clone().sub_scalar(l as i64),
+        }
+    }
+}
+
+impl<B: AutodiffBackend> UpdateWindows<B> {
+    /// The same windows on the inner backend (no gradient).
+    pub(crate) fn inner(&self) -> UpdateWindows<B::InnerBackend> {
+        UpdateWindows {
+            o: self.o.clone().inner(),
+            o_next: self.o_next.clone().inner(),
+            a: self.a.clone().inner(),
+            first: self.first.clone().inner(),
+            first_next: self.first_next.clone().inner(),
+        }
+    }
+}
+
+/// The widths of F / ψ and π (shared by FB and HILP, whose successor net ψ has exactly F's
+/// architecture, `algorithms.md` §7.2).
 pub(crate) struct WindowNetShape<'a> {
     pub(crate) obs_dim: usize,
     pub(crate) action_dim: usize,
     pub(crate) d_latent: usize,
     pub(crate) d_model: usize,
     pub(crate) d_head: usize,
-    pub(crate) memory: &'a MemoryConfig,
+    pub(crate) history: &'a HistoryConfig,
+    pub(crate) discrete_actions: Option<usize>,
 }
 
 impl WindowNetShape<'_> {
-    fn encoder<B: Backend>(&self, device: &B::Device) -> Result<MemEnc<B>> {
-        MemEncConfig::new(self.obs_dim + self.action_dim, self.memory.clone())
-            .with_d_model(self.d_model)
-            .init(device)
-    }
-
     fn pre_z<B: Backend>(&self, device: &B::Device) -> Pre<B> {
-        PreConfig::new(self.obs_dim + self.d_latent)
+        PreConfig::new(self.history.z_obs_width(self.obs_dim) + self.d_latent)
             .with_d_output(self.d_model)
             .init(device)
     }
@@ -250,22 +426,37 @@ impl WindowNetShape<'_> {
             .init::<B>(device)
     }
 
-    /// F (or ψ): memory encoder, z-branch, two heads to `d`.
+    /// F (or ψ): encoder, z-branch, two heads to `d` — or to `d·|A|` for the FB-stack F with
+    /// discrete actions, whose encoder then reads no action.
     pub(crate) fn forward_net<B: Backend>(&self, device: &B::Device) -> Result<ForwardNet<B>> {
+        let per_action = match (self.history, self.discrete_actions) {
+            (HistoryConfig::Stack(_), Some(k)) => k,
+            _ => 0,
+        };
+        let (enc_action, out) = match per_action {
+            0 => (self.action_dim, self.d_latent),
+            k => (0, self.d_latent * k),
+        };
         Ok(ForwardNet {
-            enc: self.encoder(device)?,
+            enc: self
+                .history
+                .init(self.obs_dim, enc_action, self.d_model, device)?,
             pre_z: self.pre_z(device),
-            heads: vec![
-                self.head(self.d_latent, false, device),
-                self.head(self.d_latent, false, device),
-            ],
+            heads: vec![self.head(out, false, device), self.head(out, false, device)],
+            per_action,
         })
     }
 
-    /// π: memory encoder, z-branch, a tanh head to `n_a`.
+    /// π: encoder (no action for the stack), z-branch, a tanh head to `n_a`.
     pub(crate) fn actor_net<B: Backend>(&self, device: &B::Device) -> Result<ActorNet<B>> {
+        let enc_action = match self.history {
+            HistoryConfig::Memory(_) => self.action_dim,
+            HistoryConfig::Stack(_) => 0,
+        };
         Ok(ActorNet {
-            enc: self.encoder(device)?,
+            enc: self
+                .history
+                .init(self.obs_dim, enc_action, self.d_model, device)?,
             pre_z: self.pre_z(device),
             head: self.head(self.action_dim, true, device),
         })
@@ -303,8 +494,27 @@ impl FbConfig {
             d_latent: self.d_latent,
             d_model: self.d_model,
             d_head: self.d_head,
-            memory: &self.memory,
+            history: &self.history,
+            discrete_actions: self.discrete_actions,
         }
+    }
+
+    /// F alone, as [`init`](Self::init) builds it (no optimiser, any backend).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for impossible values.
+    pub fn forward_net<B: Backend>(&self, device: &B::Device) -> Result<ForwardNet<B>> {
+        self.check()?;
+        self.shape().forward_net(device)
+    }
+
+    /// π alone, as [`init`](Self::init) builds it for continuous actions.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for impossible values.
+    pub fn actor_net<B: Backend>(&self, device: &B::Device) -> Result<ActorNet<B>> {
+        self.check()?;
+        self.shape().actor_net(device)
     }
 
     /// Builds the networks and optimisers.
@@ -384,7 +594,6 @@ pub fn shift_in<B: Backend>(a: Tensor<B, 3>, new: Tensor<B, 2>) -> Tensor<B, 3> 
 pub(crate) fn q_of<B: Backend>(f: Tensor<B, 2>, z: Tensor<B, 2>) -> Tensor<B, 2> {
     (f * z).sum_dim(1)
 }
-
 impl<B: AutodiffBackend> Fb<B> {
     /// The configuration.
     pub fn config(&self) -> &FbConfig {
@@ -413,10 +622,10 @@ impl<B: AutodiffBackend> Fb<B> {
         z.mask_where(mask, b)
     }
 
-    /// One learning step on an encoded batch (§5.3); see [`Agent::update`].
+    /// One learning step on an encoded batch (§5.3; FB-stack §6); see [`Agent::update`].
     fn update_step(&mut self, batch: &UpdateBatch<B>) -> Result<Metrics<B::InnerBackend>> {
         let cfg = self.config.clone();
-        let [n, l, no] = batch.observations.dims();
+        let [n, _, no] = batch.observations.dims();
         let [_, _, na] = batch.actions.dims();
         if no != cfg.obs_dim || na != cfg.action_dim || batch.next_goals.dims()[1] != cfg.goal_dim {
             return Err(Error::Shape {
@@ -433,58 +642,40 @@ impl<B: AutodiffBackend> Fb<B> {
                 ),
             });
         }
-        let first = batch.positions.clone().sub_scalar(l as i64);
-        let first_next = batch.next_positions.clone().sub_scalar(l as i64);
+        let w = UpdateWindows::of(batch);
         let z_in = self.sample_z(batch.goals.clone().inner());
         let z = Tensor::<B, 2>::from_inner(z_in.clone());
 
-        // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
-        // action come from the same actor on the same windows (the actor is stepped only after
-        // both), so one forward pass serves both (§5.3). Discrete FB has no actor.
-        let o_next = batch.next_observations.clone();
-        let last_next = last(o_next.clone());
-        let mu_next = self
+        // The actor's actions (continuous FB; discrete FB has no actor): the target's next
+        // action and the actor loss's action — one shared pass for FB-M, π(s_{t+1}) and π(s_t)
+        // for FB-stack (`ActorNet::update_actions`).
+        let mu = self
             .actor
             .as_ref()
-            .map(|actor| {
-                actor.forward_next(
-                    o_next.clone(),
-                    batch.actions.clone(),
-                    first_next.clone(),
-                    z.clone(),
-                )
-            })
+            .map(|actor| actor.update_actions(&w, z.clone()))
             .transpose()?;
 
         // Target M̄ (no gradient, inner backend).
-        let o_next_in = batch.next_observations.clone().inner();
-        let a_in = batch.actions.clone().inner();
-        let last_next_in = last(o_next_in.clone());
-        let first_next_in = first_next.clone().inner();
+        let wi = w.inner();
         let target = &self.target;
         let (f1_bar, f2_bar) = match cfg.discrete_actions {
             None => {
-                let mu = mu_next
+                let (mu_next, _) = mu
                     .as_ref()
-                    .ok_or_else(|| Error::InvalidConfig("continuous FB without an actor".into()))?
-                    .clone()
-                    .inner();
-                let a_next = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-                let x_next = pairs(o_next_in.clone(), shift_in(a_in.clone(), a_next));
-                target
-                    .f
-                    .forward(x_next, first_next_in, last_next_in, z_in.clone())?
+                    .ok_or_else(|| Error::InvalidConfig("continuous FB without an actor".into()))?;
+                let a_next = smoothed_sample(mu_next.clone(), cfg.policy_noise, cfg.noise_clip);
+                target.f.forward(
+                    wi.o_next,
+                    shift_in(wi.a, a_next),
+                    wi.first_next,
+                    z_in.clone(),
+                )?
             }
             Some(k) => {
-                let (f1, f2) = candidates_forward(
-                    &target.f,
-                    o_next_in.clone(),
-                    a_in.clone(),
-                    first_next_in,
-                    last_next_in,
-                    z_in.clone(),
-                    k,
-                )?;
+                let (f1, f2) =
+                    target
+                        .f
+                        .forward_candidates(wi.o_next, wi.a, wi.first_next, z_in.clone(), k)?;
                 // [k, N, d] each; Boltzmann weights over candidates from min_k F̄ᵀz.
                 let q = (f1.clone() * z_in.clone().unsqueeze_dim::<3>(0))
                     .sum_dim(2)
@@ -503,14 +694,11 @@ impl<B: AutodiffBackend> Fb<B> {
         let dev = batch.discounts.device();
         profile::mark::<B>(&dev, "target");
 
-        // F/B step.
-        let x = pairs(batch.observations.clone(), batch.actions.clone());
-        let (f1, f2) = self.nets.f.forward(
-            x,
-            first.clone(),
-            last(batch.observations.clone()),
-            z.clone(),
-        )?;
+        // F/B step: F(X_t, z) with the dataset action.
+        let (f1, f2) = self
+            .nets
+            .f
+            .forward(w.o.clone(), w.a.clone(), w.first.clone(), z.clone())?;
         let b = self.nets.b.forward(batch.next_goals.clone());
         let means = match &self.means {
             Some(m) if m.size() == n => m.clone(),
@@ -539,15 +727,11 @@ impl<B: AutodiffBackend> Fb<B> {
         ];
 
         // Actor step (continuous only), against the updated F.
-        if let (Some(actor), Some(opt), Some(mu)) =
-            (self.actor.take(), self.opt_actor.as_mut(), mu_next)
+        if let (Some(actor), Some(opt), Some((_, mu))) =
+            (self.actor.take(), self.opt_actor.as_mut(), mu)
         {
             let a = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-            let prefix = shifted_prefix(o_next, batch.actions.clone());
-            let (q1, q2) =
-                self.nets
-                    .f
-                    .forward_last_tracked(prefix, a, first_next, last_next, z.clone())?;
+            let (q1, q2) = self.nets.f.actor_loss_forward(&w, a, z.clone())?;
             let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
             let l_pi = q.mean().neg();
             profile::mark::<B>(&dev, "actor.forward");
@@ -646,35 +830,6 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
 }
 
 /// F of every candidate action substituted last into the critic window: returns `[k, N, d]`
-/// for each head.
-pub(crate) fn candidates_forward<B: Backend>(
-    f: &ForwardNet<B>,
-    o: Tensor<B, 3>,
-    a: Tensor<B, 3>,
-    first: Tensor<B, 1, Int>,
-    obs_last: Tensor<B, 2>,
-    z: Tensor<B, 2>,
-    k: usize,
-) -> Result<(Tensor<B, 3>, Tensor<B, 3>)> {
-    let [n, _, _] = o.dims();
-    let [_, d] = z.dims();
-    let dev = o.device();
-    let mut xs = Vec::with_capacity(k);
-    for c in 0..k {
-        let onehot = Tensor::<B, 1, Int>::from_data(TensorData::new(vec![c as i64; n], [n]), &dev)
-            .one_hot::<2>(k)
-            .float();
-        xs.push(pairs(o.clone(), shift_in(a.clone(), onehot)));
-    }
-    let x = Tensor::cat(xs, 0);
-    let (f1, f2) = f.forward(
-        x,
-        first.repeat_dim(0, k),
-        obs_last.repeat_dim(0, k),
-        z.repeat_dim(0, k),
-    )?;
-    Ok((f1.reshape([k, n, d]), f2.reshape([k, n, d])))
-}
 
 /// FB's policy at inference time.
 #[derive(Debug, Clone)]
@@ -709,12 +864,15 @@ fn need_z<B: Backend>(z: Option<Tensor<B, 2>>) -> Result<Tensor<B, 2>> {
 }
 
 impl<B: Backend> Policy<B> for FbPolicy<B> {
-    /// The actor memory's state (continuous actions); `None` for the discrete FB.
+    /// The actor encoder's state (continuous actions: the memory's state, or FB-stack's last
+    /// observations); `None` for the discrete FB.
     type State = Option<AnyState<B>>;
 
-    /// The actor reads the pairs `(o_k, a_{k−1})`; the discrete policy scores each candidate
-    /// `a` on the critic window `[(o_{t−L+1}, a_{t−L+1}), …, (o_t, a)]` — `prev_actions`
-    /// shifted by one with `a` appended — and returns the one-hot argmax of `min_k F_k(·, a)ᵀz`.
+    /// The actor reads the pairs `(o_k, a_{k−1})` (FB-stack: the stack of the newest
+    /// observations, `o_0` repeated before the episode start — `first_step` says where it is);
+    /// the discrete policy scores each candidate `a` at the newest step of the critic window
+    /// `[(o_{t−L+1}, a_{t−L+1}), …, (o_t, a)]` — `prev_actions` shifted by one with `a`
+    /// appended — and returns the one-hot argmax of `min_k F_k(·, a)ᵀz`.
     fn act_window(
         &self,
         obs: Tensor<B, 3>,
@@ -723,20 +881,13 @@ impl<B: Backend> Policy<B> for FbPolicy<B> {
         z: Option<Tensor<B, 2>>,
     ) -> Result<Tensor<B, 2>> {
         let z = need_z(z)?;
-        let obs_last = last(obs.clone());
         match (&self.actor, self.discrete_actions) {
-            (Some(actor), _) => actor.forward(pairs(obs, prev_actions), first_step, obs_last, z),
+            (Some(actor), _) => actor.forward(obs, prev_actions, first_step, z),
             (None, Some(k)) => {
                 let [n, _, _] = obs.dims();
-                let (f1, f2) = candidates_forward(
-                    &self.f,
-                    obs,
-                    prev_actions,
-                    first_step,
-                    obs_last,
-                    z.clone(),
-                    k,
-                )?;
+                let (f1, f2) =
+                    self.f
+                        .forward_candidates(obs, prev_actions, first_step, z.clone(), k)?;
                 let zz = z.unsqueeze_dim::<3>(0);
                 let q = (f1 * zz.clone()).sum_dim(2).min_pair((f2 * zz).sum_dim(2)); // [k, N, 1]
                 let q = q.reshape([k, n]).transpose(); // [N, k]
@@ -760,11 +911,8 @@ impl<B: Backend> Policy<B> for FbPolicy<B> {
         let z = need_z(z)?;
         match (&self.actor, state) {
             (Some(actor), Some(state)) => {
-                let (e, state) = actor
-                    .enc
-                    .step(Tensor::cat(vec![obs.clone(), prev_action], 1), state)?;
-                let c = actor.pre_z.forward(Tensor::cat(vec![obs, z], 1));
-                Ok((actor.head.forward(Tensor::cat(vec![e, c], 1)), Some(state)))
+                let (a, state) = actor.step(obs, prev_action, z, state)?;
+                Ok((a, Some(state)))
             }
             _ => Err(Error::InvalidConfig(
                 "the discrete FB scores candidate actions on critic windows: act with \
@@ -835,13 +983,15 @@ mod tests {
         for case in tiny_cases() {
             A::seed(&device, 11);
             let width = case.config.input_width();
+            let history = HistoryConfig::Memory(case.config.clone());
             let shape = WindowNetShape {
                 obs_dim: no,
                 action_dim: na,
                 d_latent: d,
                 d_model: width,
                 d_head: 8,
-                memory: &case.config,
+                history: &history,
+                discrete_actions: None,
             };
             let f = shape.forward_net::<A>(&device).unwrap();
             let randn = |dims: [usize; 3]| {
@@ -859,9 +1009,13 @@ mod tests {
             };
 
             let a = a0.clone().require_grad();
-            let x = pairs(o.clone(), shift_in(acts.clone(), a.clone()));
             let (w1, w2) = f
-                .forward(x, first.clone(), last(o.clone()), z.clone())
+                .forward(
+                    o.clone(),
+                    shift_in(acts.clone(), a.clone()),
+                    first.clone(),
+                    z.clone(),
+                )
                 .unwrap();
             let (want_1, want_2) = (w1.clone().inner(), w2.clone().inner());
             let (want_g, _) = grad_of(w1, w2, &a);

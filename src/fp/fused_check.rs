@@ -71,7 +71,7 @@ pub fn check_fused_update<B: AutodiffBackend>(
             .with_d_hidden(16)
             .with_n_layers(1),
     );
-    let config = FbConfig::new(OBS, ACT, OBS, memory)
+    let config = FbConfig::new(OBS, ACT, OBS, memory.into())
         .with_d_latent(8)
         .with_d_model(16)
         .with_d_head(32)

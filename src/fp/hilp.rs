@@ -1,14 +1,16 @@
-//! HILP with memory (HILP-M), `algorithms.md` §7 — Hilbert foundation policies: a Hilbert
-//! representation φ of goals learnt by goal-conditioned value learning, successor features ψ of
-//! `ϕ = φ1 − running mean`, and an actor maximising `ψᵀz`.
+//! HILP with memory (HILP-M), `algorithms.md` §7, and the HILP-stack baseline — Hilbert
+//! foundation policies: a Hilbert representation φ of goals learnt by goal-conditioned value
+//! learning, successor features ψ of `ϕ = φ1 − running mean`, and an actor maximising `ψᵀz`.
 //!
-//! Networks: two φ nets `φ_k(g) = Linear(Pre(g))` ([`PhiNet`], §7.1) with Polyak targets φ̄_k
-//! (τ_φ = 0.005); a running mean of φ1 over batches (rate 0.005, not trained, saved in
-//! checkpoints); ψ with exactly F's architecture (§5: `ψ_k(X, z) = Head_k(concat(MemEnc_ψ(X),
-//! Pre_ψz(concat(o_last, z))))`, two heads sharing one memory) and its Polyak target ψ̄
-//! (τ = 0.01); the actor π of FB (§5) for continuous actions, none for discrete ones.
-//! The window wiring (critic `X_t = concat(O_t, A_t)`, actor `Y_{t+1} = concat(O_{t+1}, A_t)`,
-//! next-critic `X'_{t+1}(a')`) is FB's ([`super::fb::pairs`], [`super::fb::shift_in`]).
+//! Networks: two φ nets `φ_k(g) = Linear(Pre(g))` ([`PhiNet`], §7.1) on the single
+//! observation, with Polyak targets φ̄_k (τ_φ = 0.005); a running mean of φ1 over batches (rate
+//! 0.005, not trained, saved in checkpoints); ψ with exactly F's architecture and its Polyak
+//! target ψ̄ (τ = 0.01); the actor π of FB for continuous actions, none for discrete ones. The
+//! wiring is FB's ([`super::fb`]) with ψ in place of F, for both encoders of
+//! [`super::history`]: HILP-M (`ψ_k(X, z) = Head_k(concat(MemEnc_ψ(X), Pre_ψz(concat(o_last,
+//! z))))` on (observation, action) windows, the actor trained on the next window) and HILP-stack
+//! (`ψ_k(s, a, z) = Head_k(concat(Pre_sa(concat(s, a)), Pre_sz(concat(s, z))))` on the raw
+//! 4-frame stack, `π(s, z)` with no action input, the actor trained on `s_t`).
 //!
 //! One update:
 //! 1. φ step on `(s, s', g) = (g_t, g_{t+1}, future goal)` with the expectile value loss
@@ -17,11 +19,10 @@
 //! 2. z: uniform on the sphere of radius √d, mixed (ratio 0.5) with
 //!    `√d·normalise(ϕ(g_{t+1, perm})·Σ⁺)`, `Σ = ϕᵀϕ/N`.
 //! 3. ψ step: `y = ϕ(g_{t+1}) + γ_i·ψ̄_pick(X'_{t+1}(a'), z)` with `a'` the smoothed online actor
-//!    action and, per sample, the head with the smaller `ψ̄_kᵀz`; `L_ψ = MSE(ψ1, y) + MSE(ψ2, y)`
-//!    (or the `q_loss` variant on `ψ_kᵀz`).
-//! 4. Actor step `−mean min_k ψ_k(X'_{t+1}(a), z)ᵀz` on the next window, as FB (one tracked
-//!    π pass for target and actor loss; ψ scored through its last memory step only, see
-//!    [`super::fb`]).
+//!    action on the next step and, per sample, the head with the smaller `ψ̄_kᵀz`;
+//!    `L_ψ = MSE(ψ1, y) + MSE(ψ2, y)` (or the `q_loss` variant on `ψ_kᵀz`).
+//! 4. Actor step `−mean min_k ψ_kᵀz` as FB: HILP-M on the next window (one tracked π pass for
+//!    target and actor loss; ψ scored through its last memory step only), HILP-stack on `s_t`.
 //! 5. ψ̄ ← Polyak. Every gradient is clamped element-wise to ±1 (`grad_clamp`).
 //!
 //! Decisions where the spec is open:
@@ -39,10 +40,8 @@
 //!   targets bootstrap through a changing ϕ) and is not a reliable learning signal.
 //! - The running mean starts at 0.
 
-use super::fb::{
-    ActorNet, FbPolicy, ForwardNet, WindowNetShape, candidates_forward, last, pairs, q_of,
-    shift_in, shifted_prefix,
-};
+use super::fb::{ActorNet, FbPolicy, ForwardNet, UpdateWindows, WindowNetShape, q_of, shift_in};
+use super::history::HistoryConfig;
 use super::losses::{
     hilp_goal_reward, hilp_infer_z, hilp_value, hilp_value_loss, pinv_sym, sphere_normalize,
 };
@@ -50,7 +49,7 @@ use super::nets::{PhiNet, PhiNetConfig, smoothed_sample};
 use super::polyak::polyak;
 use super::{Agent, FoundationPolicy, Metrics, Policy, check_labels};
 use crate::data::TensorBatch as UpdateBatch;
-use crate::memory::{AnyState, MemoryConfig};
+use crate::memory::AnyState;
 use crate::optim::Adam;
 use crate::{Error, Result};
 use burn::config::Config;
@@ -74,8 +73,9 @@ pub struct HilpConfig {
     pub goal_dim: usize,
     /// `Some(n)` for `n` discrete actions (no actor), `None` for continuous actions.
     pub discrete_actions: Option<usize>,
-    /// Memory core of ψ and π (its input width must be `d_model`).
-    pub memory: MemoryConfig,
+    /// How ψ and π read the history: a memory core (HILP-M; its input width must be
+    /// `d_model`) or the raw frame stack (HILP-stack).
+    pub history: HistoryConfig,
     /// Latent dimension d.
     #[config(default = 50)]
     pub d_latent: usize,
@@ -199,7 +199,8 @@ impl HilpConfig {
             d_latent: self.d_latent,
             d_model: self.d_model,
             d_head: self.d_head,
-            memory: &self.memory,
+            history: &self.history,
+            discrete_actions: self.discrete_actions,
         }
     }
 
@@ -423,7 +424,7 @@ impl<B: AutodiffBackend> Hilp<B> {
             .clone()
             .ok_or_else(|| Error::InvalidConfig("HILP batch without future goals".into()))?;
         let cfg = self.config.clone();
-        let [n, l, _] = batch.observations.dims();
+        let [n, _, _] = batch.observations.dims();
 
         // 1. φ.
         let (l_phi, v_mean) = self.update_phi(batch, future);
@@ -432,49 +433,35 @@ impl<B: AutodiffBackend> Hilp<B> {
         let phi_next = self.features(batch.next_goals.clone().inner());
         let z_in = self.sample_z(phi_next.clone())?;
         let z = Tensor::<B, 2>::from_inner(z_in.clone());
-        let first = batch.positions.clone().sub_scalar(l as i64);
-        let first_next = batch.next_positions.clone().sub_scalar(l as i64);
+        let w = UpdateWindows::of(batch);
 
-        // 3. ψ target (no gradient, inner backend).
-        // π(Y', z) once, tracked: the target's next action (detached) and the actor loss's
-        // action (FB's sharing, `fb.rs`). Discrete HILP has no actor.
-        let o_next = batch.next_observations.clone();
-        let last_next = last(o_next.clone());
-        let mu_next = self
+        // 3. ψ target (no gradient, inner backend). The actor's actions as FB's: one shared
+        // pass π(Y_{t+1}, z) for HILP-M, π(s_{t+1}) and π(s_t) for HILP-stack
+        // (`ActorNet::update_actions`). Discrete HILP has no actor.
+        let mu = self
             .actor
             .as_ref()
-            .map(|actor| {
-                actor.forward_next(
-                    o_next.clone(),
-                    batch.actions.clone(),
-                    first_next.clone(),
-                    z.clone(),
-                )
-            })
+            .map(|actor| actor.update_actions(&w, z.clone()))
             .transpose()?;
-        let o_next_in = o_next.clone().inner();
-        let a_in = batch.actions.clone().inner();
-        let last_next_in = last(o_next_in.clone());
-        let first_next_in = first_next.clone().inner();
+        let wi = w.inner();
         let (p1_bar, p2_bar) = match cfg.discrete_actions {
             None => {
-                let mu = mu_next
-                    .as_ref()
-                    .ok_or_else(|| Error::InvalidConfig("continuous HILP without an actor".into()))?
-                    .clone()
-                    .inner();
-                let a_next = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-                let x_next = pairs(o_next_in.clone(), shift_in(a_in.clone(), a_next));
-                self.psi_target
-                    .forward(x_next, first_next_in, last_next_in, z_in.clone())?
+                let (mu_next, _) = mu.as_ref().ok_or_else(|| {
+                    Error::InvalidConfig("continuous HILP without an actor".into())
+                })?;
+                let a_next = smoothed_sample(mu_next.clone(), cfg.policy_noise, cfg.noise_clip);
+                self.psi_target.forward(
+                    wi.o_next,
+                    shift_in(wi.a, a_next),
+                    wi.first_next,
+                    z_in.clone(),
+                )?
             }
             Some(k) => {
-                let (p1, p2) = candidates_forward(
-                    &self.psi_target,
-                    o_next_in.clone(),
-                    a_in.clone(),
-                    first_next_in,
-                    last_next_in,
+                let (p1, p2) = self.psi_target.forward_candidates(
+                    wi.o_next,
+                    wi.a,
+                    wi.first_next,
                     z_in.clone(),
                     k,
                 )?;
@@ -498,10 +485,9 @@ impl<B: AutodiffBackend> Hilp<B> {
         let y = Tensor::<B, 2>::from_inner(y);
 
         // ψ step.
-        let x = pairs(batch.observations.clone(), batch.actions.clone());
         let (psi1, psi2) =
             self.psi
-                .forward(x, first, last(batch.observations.clone()), z.clone())?;
+                .forward(w.o.clone(), w.a.clone(), w.first.clone(), z.clone())?;
         let mse = |a: Tensor<B, 2>, b: Tensor<B, 2>| (a - b).powi_scalar(2).mean();
         let l_psi = if cfg.q_loss {
             let yz = q_of(y, z.clone());
@@ -519,14 +505,11 @@ impl<B: AutodiffBackend> Hilp<B> {
         ];
 
         // 4. Actor step (continuous only), against the updated ψ.
-        if let (Some(actor), Some(opt), Some(mu)) =
-            (self.actor.take(), self.opt_actor.as_mut(), mu_next)
+        if let (Some(actor), Some(opt), Some((_, mu))) =
+            (self.actor.take(), self.opt_actor.as_mut(), mu)
         {
             let a = smoothed_sample(mu, cfg.policy_noise, cfg.noise_clip);
-            let prefix = shifted_prefix(o_next, batch.actions.clone());
-            let (q1, q2) =
-                self.psi
-                    .forward_last_tracked(prefix, a, first_next, last_next, z.clone())?;
+            let (q1, q2) = self.psi.actor_loss_forward(&w, a, z.clone())?;
             let q = q_of(q1, z.clone()).min_pair(q_of(q2, z));
             let l_pi = q.mean().neg();
             let grads = GradientsParams::from_grads(l_pi.backward(), &actor);

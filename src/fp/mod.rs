@@ -24,6 +24,7 @@ pub mod fb_loss;
 mod fb_loss_kernel;
 pub mod fused_check;
 pub mod hilp;
+pub mod history;
 pub mod ln_tanh;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) mod ln_tanh_kernel;
@@ -33,6 +34,7 @@ pub mod polyak;
 pub mod relu;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod relu_kernel;
+pub mod stack;
 
 use crate::Result;
 use crate::data::TensorBatch;

@@ -2,6 +2,7 @@
 //! Tables 2–3), and a `small` preset that trains in minutes on 2 CPU cores.
 
 use crate::data::Padding;
+use crate::fp::history::{HistoryConfig, StackConfig};
 use crate::memory::{
     FrameStackConfig, GruMemoryConfig, MemoryConfig, MemoryKind, NoMemoryConfig, S4dMemoryConfig,
     TransformerMemoryConfig,
@@ -16,7 +17,8 @@ use std::path::{Path, PathBuf};
 pub struct TrainConfig {
     /// Agent: `fb`, `hilp` (foundation policies) or `td3` (the supervised TD3 baseline, trained
     /// on the dataset's stored rewards). With `memory = "stack"` FB and HILP are the paper's
-    /// FB-stack / HILP-stack baselines; with `memory = "gru"` TD3 is TD3-GRU.
+    /// FB-stack / HILP-stack baselines (see `stack_variant`); with `memory = "gru"` TD3 is
+    /// TD3-GRU.
     pub agent: AgentKind,
     /// Environment name.
     pub env: String,
@@ -31,6 +33,12 @@ pub struct TrainConfig {
     pub dmc: crate::envs::dmc::DmcOptions,
     /// Memory model of F and π: `gru`, `s4d`, `transformer`, `stack`, `none`.
     pub memory: MemoryKind,
+    /// What `memory = "stack"` builds for FB and HILP: `paper` (the default; the paper's and
+    /// the authors' FB-stack / HILP-stack, MLPs over the raw 4-observation stack, o_0 repeated
+    /// before the episode start) or `tokens` (FB-M's scaffold with a frame stack of 4
+    /// preprocessed (observation, previous action) tokens as its memory). TD3 always uses the
+    /// latter.
+    pub stack_variant: StackVariant,
     /// Seed (data collection, sampling, initialisation, evaluation).
     pub seed: u64,
     /// Learning steps.
@@ -119,6 +127,25 @@ pub enum EvalMemory {
     Carried,
 }
 
+/// What `memory = "stack"` builds for FB and HILP ([`TrainConfig::stack_variant`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StackVariant {
+    /// The paper's FB-stack / HILP-stack (the authors' code with 4 frames): F, ψ and π are MLPs
+    /// over the raw stack `s_t = concat(o_{t−3}, …, o_t)` (indices clamped at 0), F and ψ see
+    /// only the current action, π none, their z-branches see `s_t`, the actor is trained on
+    /// `s_t`; no gradient clamp for FB-stack.
+    #[default]
+    Paper,
+    /// Kept as a named ablation: FB-M / HILP-M's wiring (windows of (observation, action)
+    /// tokens, z-branch on the newest observation, actor trained on the next window) with a
+    /// memory-free frame stack of 4 preprocessed tokens, so it differs from FB-M only in the
+    /// memory core; no gradient clamp for either agent. It is the network of fpmem's stack
+    /// runs before 2026-12-24 (RESULTS.md), whose checkpoints load only with it. Not the
+    /// paper's FB-stack: it sees past actions.
+    Tokens,
+}
+
 /// Which agent a run trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -186,6 +213,7 @@ impl Default for TrainConfig {
             task: None,
             dmc: Default::default(),
             memory: MemoryKind::Gru,
+            stack_variant: StackVariant::Paper,
             seed: 0,
             steps: 500_000,
             eval_every: 20_000,
@@ -321,6 +349,12 @@ impl TrainConfig {
         if self.window == 0 {
             return bad("window must be ≥ 1");
         }
+        if self.paper_stack() && self.window < 4 {
+            return bad(
+                "FB-stack / HILP-stack read the last 4 observations of each window: window must \
+                 be ≥ 4",
+            );
+        }
         if self.eval_rollouts == 0 || self.z_labels == 0 {
             return bad("eval_rollouts and z_labels must be ≥ 1");
         }
@@ -382,6 +416,25 @@ impl TrainConfig {
     /// The method's name in the paper's style: `fb-gru`, `fb-stack`, `hilp-stack`, `td3-gru`, …
     pub fn method_name(&self) -> String {
         format!("{}-{}", self.agent.name(), self.memory.name())
+    }
+
+    /// Whether FB / HILP are built as the paper's frame-stack networks (`memory = "stack"`
+    /// with `stack_variant = "paper"`, a foundation-policy agent).
+    pub fn paper_stack(&self) -> bool {
+        self.memory == MemoryKind::Stack
+            && self.stack_variant == StackVariant::Paper
+            && self.agent != AgentKind::Td3
+    }
+
+    /// How F / ψ and π of FB and HILP read the history: the paper's frame stack of 4 raw
+    /// observations ([`paper_stack`](Self::paper_stack)), else the memory core
+    /// [`memory_config`](Self::memory_config).
+    pub fn history_config(&self) -> HistoryConfig {
+        if self.paper_stack() {
+            HistoryConfig::Stack(StackConfig::new())
+        } else {
+            HistoryConfig::Memory(self.memory_config())
+        }
     }
 
     /// The memory core for tokens of width `d_model`.

@@ -19,7 +19,7 @@ pub mod config;
 pub mod exorl;
 pub mod sweep;
 
-pub use config::{AgentKind, EvalMemory, PaddingName, TrainConfig, TrainDomain};
+pub use config::{AgentKind, EvalMemory, PaddingName, StackVariant, TrainConfig, TrainDomain};
 
 use crate::baselines::td3::Td3Config;
 use crate::cli::progress;
@@ -34,6 +34,7 @@ use crate::fp::Agent;
 use crate::fp::codec::IoCodec;
 use crate::fp::fb::FbConfig;
 use crate::fp::hilp::HilpConfig;
+use crate::memory::MemoryKind;
 use crate::{Error, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::{Tensor, TensorData};
@@ -205,7 +206,7 @@ impl Widths {
 
 /// The FB configuration a training configuration implies for inputs of widths `w`.
 pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
-    FbConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
+    FbConfig::new(w.obs, w.action, w.obs, cfg.history_config())
         .with_discrete_actions(w.discrete)
         .with_d_latent(cfg.d_latent)
         .with_d_model(cfg.d_model)
@@ -220,7 +221,7 @@ pub fn fb_config(cfg: &TrainConfig, w: Widths) -> FbConfig {
 /// The HILP configuration a training configuration implies (§7; φ's learning rate is 5× the
 /// ψ rate, the authors' `lr_coef`).
 pub fn hilp_config(cfg: &TrainConfig, w: Widths) -> HilpConfig {
-    HilpConfig::new(w.obs, w.action, w.obs, cfg.memory_config())
+    HilpConfig::new(w.obs, w.action, w.obs, cfg.history_config())
         .with_discrete_actions(w.discrete)
         .with_d_latent(cfg.d_latent)
         .with_d_model(cfg.d_model)
@@ -245,17 +246,14 @@ pub fn td3_config(cfg: &TrainConfig, w: Widths) -> Td3Config {
         .with_tau(cfg.tau)
 }
 
-/// FB-M / HILP-M clamp every gradient element to ±1; the stack baselines do not (§13.1).
-///
-/// Decision: FB-stack and HILP-stack are FB / HILP with the frame-stack memory
-/// (`memory = "stack"`, 4-step windows): the history encoder stacks the last 4 preprocessed
-/// (o, a) tokens, the actor is trained on the next window like FB-M, and evaluation re-conditions
-/// on the last 4 steps. The authors' FB-stack (§6) instead splits F into `Pre_sa(s, a)` and
-/// `Pre_sz(s, z)` over a stack of raw observations and trains the actor on s_t; that variant is
-/// not implemented as a separate network.
+/// The element-wise gradient clamp of FB and HILP (§13.1): ±1 for FB-M / HILP-M and for
+/// HILP-stack (the authors' HILP code clamps ψ, φ and π, §7.2), none for the paper's FB-stack
+/// (the authors' FB frame-stack path) and for both agents with `stack_variant = "tokens"` (as
+/// those runs were trained).
 fn grad_clamp(cfg: &TrainConfig) -> Option<f32> {
-    match cfg.memory {
-        crate::memory::MemoryKind::Stack => None,
+    match (cfg.memory, cfg.stack_variant, cfg.agent) {
+        (MemoryKind::Stack, StackVariant::Paper, AgentKind::Hilp) => Some(1.0),
+        (MemoryKind::Stack, _, _) => None,
         _ => Some(1.0),
     }
 }
@@ -663,6 +661,39 @@ fn save_checkpoint<B: AutodiffBackend, A: Agent<B>>(
     Ok(())
 }
 
+/// Loads the checkpoint folder `ckpt` into `agent` (built from `cfg`). A stack run whose
+/// checkpoint does not fit gets told which `stack_variant` would: the paper's FB-stack /
+/// HILP-stack and the `tokens` variant are different networks.
+///
+/// # Errors
+/// [`Error::BadCheckpoint`] when the checkpoint is missing, corrupt or of another architecture.
+fn load_checkpoint<B: AutodiffBackend, A: Agent<B>>(
+    agent: &mut A,
+    ckpt: &Path,
+    cfg: &TrainConfig,
+) -> Result<()> {
+    agent.load(ckpt).map_err(|e| match e {
+        Error::BadCheckpoint { path, reason }
+            if cfg.memory == MemoryKind::Stack && cfg.agent != AgentKind::Td3 =>
+        {
+            let (now, other) = match cfg.stack_variant {
+                StackVariant::Paper => ("paper", "tokens"),
+                StackVariant::Tokens => ("tokens", "paper"),
+            };
+            Error::BadCheckpoint {
+                path,
+                reason: format!(
+                    "{reason}. This run's configuration builds the `stack_variant = \"{now}\"` \
+                     network; a stack checkpoint of the other network (fpmem's FB-stack / \
+                     HILP-stack before 2026-12-24 were `tokens`) loads with \
+                     `stack_variant = \"{other}\"` in the run's config.toml"
+                ),
+            }
+        }
+        e => e,
+    })
+}
+
 /// Something to do with whichever agent a configuration names (see [`with_agent`]).
 pub trait AgentTask<B: AutodiffBackend> {
     /// What the task returns.
@@ -810,7 +841,7 @@ fn checkpoint_eval<B: AutodiffBackend>(
     impl<B: AutodiffBackend> AgentTask<B> for EvalTask<'_> {
         type Output = (Vec<f64>, Vec<TraceStep>);
         fn run<A: Agent<B>>(self, mut agent: A) -> Result<Self::Output> {
-            agent.load(&self.ckpt)?;
+            load_checkpoint(&mut agent, &self.ckpt, self.cfg)?;
             evaluate_impl(
                 &agent,
                 self.cfg,
@@ -861,7 +892,7 @@ fn train_agent<B: AutodiffBackend, A: Agent<B>>(
     let grid_path = dir.join("evals_grid.jsonl");
     let mut evals: Vec<EvalRecord> = Vec::new();
     if start > 0 {
-        agent.load(&dir.join(CHECKPOINT))?;
+        load_checkpoint(&mut agent, &dir.join(CHECKPOINT), cfg)?;
         if evals_path.exists() {
             let text =
                 std::fs::read_to_string(&evals_path).map_err(|e| Error::io(&evals_path, e))?;
