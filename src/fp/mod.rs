@@ -1,6 +1,7 @@
 //! Foundation policies: FB (forward–backward representations) and HILP (Hilbert successor
-//! features) with memory, and the shared pieces every agent uses — network blocks, the history
-//! encoder, the input codec, losses, Polyak targets.
+//! features) with memory, and as the frame-stack baselines FB-stack / HILP-stack, and the
+//! shared pieces every agent uses — network blocks, the history encoders (memory or frame
+//! stack, [`history`]), the input codec, losses, Polyak targets.
 //!
 //! Two traits describe what the training loop and the evaluators need:
 //!

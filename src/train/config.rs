@@ -70,7 +70,9 @@ pub struct TrainConfig {
     pub window: usize,
     /// Discount γ.
     pub gamma: f32,
-    /// Padding before the episode start: `zeros` (paper) or `repeat_first` (authors' code).
+    /// Padding before the episode start: `zeros` (paper) or `repeat_first` (authors' code). The
+    /// paper's FB-stack / HILP-stack always repeat `o_0` (their frame stack clamps at the
+    /// episode start, whatever the window's padding).
     pub padding: PaddingName,
     /// Latent dimension d.
     pub d_latent: usize,
