@@ -829,8 +829,6 @@ impl<B: AutodiffBackend> FoundationPolicy<B> for Fb<B> {
     }
 }
 
-/// F of every candidate action substituted last into the critic window: returns `[k, N, d]`
-
 /// FB's policy at inference time.
 #[derive(Debug, Clone)]
 pub struct FbPolicy<B: Backend> {
