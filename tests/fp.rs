@@ -220,7 +220,7 @@ fn tiny_fb(codec: &IoCodec) -> FbConfig {
         codec.obs_width(),
         codec.action_width(),
         codec.obs_width(),
-        memory,
+        memory.into(),
     )
     .with_discrete_actions(codec.discrete_actions())
     .with_d_latent(8)
@@ -516,7 +516,7 @@ fn sigma_estimates_track_the_trained_weights_in_every_agent() {
     let (lr, steps, tol) = (3e-2, 40, 1e-2);
 
     let mut fb_cfg = tiny_fb(&codec);
-    fb_cfg.memory = tiny_transformer();
+    fb_cfg.history = tiny_transformer().into();
     let mut fb = fb_cfg
         .with_lr_fb(lr)
         .with_lr_actor(lr)
@@ -526,7 +526,7 @@ fn sigma_estimates_track_the_trained_weights_in_every_agent() {
         codec.obs_width(),
         codec.action_width(),
         codec.obs_width(),
-        tiny_transformer(),
+        tiny_transformer().into(),
     )
     .with_d_latent(8)
     .with_d_model(16)

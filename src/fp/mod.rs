@@ -1,6 +1,7 @@
 //! Foundation policies: FB (forward–backward representations) and HILP (Hilbert successor
-//! features) with memory, and the shared pieces every agent uses — network blocks, the history
-//! encoder, the input codec, losses, Polyak targets.
+//! features) with memory, and as the frame-stack baselines FB-stack / HILP-stack, and the
+//! shared pieces every agent uses — network blocks, the history encoders (memory or frame
+//! stack, [`history`]), the input codec, losses, Polyak targets.
 //!
 //! Two traits describe what the training loop and the evaluators need:
 //!
@@ -24,6 +25,7 @@ pub mod fb_loss;
 mod fb_loss_kernel;
 pub mod fused_check;
 pub mod hilp;
+pub mod history;
 pub mod ln_tanh;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 pub(crate) mod ln_tanh_kernel;
@@ -33,6 +35,7 @@ pub mod polyak;
 pub mod relu;
 #[cfg(any(feature = "cuda", feature = "wgpu"))]
 mod relu_kernel;
+pub mod stack;
 
 use crate::Result;
 use crate::data::TensorBatch;
