@@ -349,7 +349,8 @@ impl EpisodeBuilder {
     }
 
     /// Appends what [`crate::envs::ContextualEnv::step`] returned for `action`, with the state
-    /// read after the step: discount 0 if `step.terminated`, else 1; the reward as f32.
+    /// read after the step: discount 0 if `step.terminated`, else 1; the reward as f32; the
+    /// action as its f32 row ([`Action::to_row`], exact for f32-valued actions).
     pub fn push_step(&mut self, action: &Action, step: &Step, state: &[f64]) -> Result<()> {
         let discount = if step.terminated { 0.0 } else { 1.0 };
         self.push(

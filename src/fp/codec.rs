@@ -122,7 +122,8 @@ impl IoCodec {
         out
     }
 
-    /// Decodes a continuous network action in `[-1, 1]` into environment units.
+    /// Decodes a continuous network action in `[-1, 1]` into environment units (computed in
+    /// f32, the agent's precision, then widened exactly).
     pub fn decode_continuous(&self, a: &[f32]) -> Action {
         match &self.action {
             ActionCodec::Scale(v) => Action::Continuous(
