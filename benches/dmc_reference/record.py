@@ -43,7 +43,9 @@ What the script asserts while recording (all at the recorded k):
     (walker stand/walk/run, cheetah run, quadruped walk/run) and equal dm_control's
     rewards.tolerance forms everywhere (<= 1e-12);
   * the maze model facts, terminal speed, time constant and scripted-controller returns of
-    spec sections 6.1 and 9 (skip with --skip-maze-check).
+    spec sections 6.1 and 9 (skip with --skip-maze-check);
+  * float64-action files: no action is exactly a float32, and the same actions rounded to
+    float32, replayed from init_state, end more than 1e-10 away from the recorded states.
 
 Actions are drawn uniformly from the grid n / 2**23 (n integer, |n| <= 2**23) of [-1, 1]: such
 values are exact in float32 and make ctrl = lo + (a + 1) * ((hi - lo) / 2) exact (equal to a)
@@ -52,8 +54,9 @@ The float64-action files are the exception: their ctrl is that affine map in flo
 always equal to a), so a port must use the affine map, as the spec does.
 
 --f64-only records just the float64-action files and sets the f64_actions key of the existing
-DIR/manifest.json, leaving every other file as it is (a full run writes them all; the seeds
-are fixed, so the older files come out with the same arrays).
+DIR/manifest.json, leaving every other file as it is. A full run writes them all; the seeds
+are fixed, so a rerun reproduces the committed states and actions exactly (obs and rewards to
+about 1e-15, machine arithmetic).
 """
 import argparse
 import copy
