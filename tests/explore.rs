@@ -1,7 +1,7 @@
 //! The RND explorer (`fpmem::explore`, `dmc.md` §8.3): RND learns what it has seen, URLB's
 //! running variance and n-step targets on hand examples, one update, determinism for a seed, a
-//! clear error for discrete actions, and (with `--features mujoco`) a tiny walker collection
-//! that writes ExORL files `Dataset::load` reads.
+//! clear error from the DDPG explorer for discrete actions, and (with `--features mujoco`) a
+//! tiny walker collection that writes ExORL files `Dataset::load` reads.
 //!
 //! Networks are tiny (widths 8–32) so the file runs in a few seconds in debug.
 
@@ -331,7 +331,8 @@ fn args(env: &str, policy: CollectPolicy, out: &Path) -> CollectArgs {
     CollectArgs {
         env: env.into(),
         policy,
-        episodes: 1,
+        episodes: Some(1),
+        transitions: None,
         seed: 0,
         dynamics: 1.0,
         out: out.to_path_buf(),
@@ -341,19 +342,14 @@ fn args(env: &str, policy: CollectPolicy, out: &Path) -> CollectArgs {
         batch: Some(4),
         seed_steps: Some(10),
         update_every: None,
+        epsilon: None,
+        lr: None,
     }
 }
 
 #[test]
-fn rnd_refuses_discrete_actions_and_random_refuses_rnd_flags() {
+fn ddpg_refuses_discrete_actions_and_random_refuses_rnd_flags() {
     let out = scratch("refuse");
-    let err = fpmem::cli::collect::run(args("StatelessCartPoleEasy", CollectPolicy::Rnd, &out))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("continuous action space") && err.contains("--policy random"),
-        "{err}"
-    );
     let err = fpmem::cli::collect::run(args("StatelessCartPoleEasy", CollectPolicy::Random, &out))
         .unwrap_err()
         .to_string();

@@ -229,6 +229,7 @@ fn an_experiment_grid_trains_every_run_once_and_reports() {
         &["StatelessCartPoleHard".into()],
         &[0, 1],
         &out,
+        "random",
     );
     assert_eq!(runs.len(), 6);
     assert_eq!(runs[4].config.window, 4, "stack methods use their 4 frames");

@@ -1,12 +1,24 @@
 //! `fpmem collect`: roll out an exploration policy and write an ExORL-layout dataset, then report
-//! its state coverage.
+//! its coverage ([`crate::explore::DatasetCoverage`]).
+//!
+//! `--policy rnd` runs the RND explorer that fits the action space ([`RndExplorer`]): URLB's
+//! (DDPG) for a continuous one, the double DQN on the same intrinsic reward for a discrete one.
+//! For the DeepMind-Control domains its defaults are URLB's (widths 1024, batch 1024); for the
+//! POPGym environments they are CPU-sized ([`popgym_rnd_configs`]: widths 128, RND output 32,
+//! batch 128). Measured on the 2-core development machine (release build, ndarray, the cores
+//! shared with other jobs), 10,000 StatelessCartPoleHard transitions: 4.9 ms per transition
+//! (wall) at widths 256 / batch 256, 1.7 ms at widths 128 / batch 128 (the default), i.e. about
+//! 1–2 minutes per 50,000 transitions.
 
 use super::backend::BackendKind;
 use super::{CliResult, progress};
 use crate::Result;
 use crate::data::{Dataset, DatasetInfo};
-use crate::envs::{self, ContextualEnv, EnvOptions};
-use crate::explore::{self, CollectProgress, CoverageGrid, Explorer, RandomExplorer, RndConfig};
+use crate::envs::{self, ContextualEnv, EnvOptions, EnvSpec};
+use crate::explore::{
+    self, Budget, CollectProgress, DatasetCoverage, Explorer, RandomExplorer, RndConfig,
+    RndDqnConfig, RndExplorer,
+};
 use burn::backend::Autodiff;
 use burn::tensor::backend::AutodiffBackend;
 use clap::{Args, ValueEnum};
@@ -19,8 +31,8 @@ use std::time::Instant;
 pub enum CollectPolicy {
     /// Uniformly random actions.
     Random,
-    /// URLB's RND explorer: DDPG on RND's intrinsic reward (`dmc.md` §8.3); continuous action
-    /// spaces only.
+    /// RND's intrinsic reward as the explorer's reward: URLB's DDPG explorer (`dmc.md` §8.3)
+    /// for continuous actions, a double DQN for discrete ones.
     Rnd,
 }
 
@@ -43,9 +55,13 @@ pub struct CollectArgs {
     /// Exploration policy.
     #[arg(long, value_enum, default_value_t = CollectPolicy::Random)]
     pub policy: CollectPolicy,
-    /// Number of episodes to collect.
-    #[arg(long, default_value_t = 100)]
-    pub episodes: usize,
+    /// Number of episodes to collect (default 100 unless `--transitions` is given).
+    #[arg(long, conflicts_with = "transitions")]
+    pub episodes: Option<usize>,
+    /// Collect whole episodes until at least this many transitions instead of a number of
+    /// episodes.
+    #[arg(long)]
+    pub transitions: Option<usize>,
     /// Seed: the first episode resets with it, later ones continue its stream; the policy's
     /// generators (and RND's network weights) are derived from it too.
     #[arg(long, default_value_t = 0)]
@@ -59,13 +75,14 @@ pub struct CollectArgs {
     /// Backend of the RND explorer's networks.
     #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
     pub backend: BackendKind,
-    /// `--policy rnd`: hidden width of actor, critic and RND networks (URLB: 1024).
+    /// `--policy rnd`: hidden width of actor, critic (or Q network) and RND networks (URLB:
+    /// 1024; POPGym default 128).
     #[arg(long)]
     pub hidden: Option<usize>,
-    /// `--policy rnd`: RND output width (URLB: 512).
+    /// `--policy rnd`: RND output width (URLB: 512; POPGym default 32).
     #[arg(long)]
     pub rnd_rep_dim: Option<usize>,
-    /// `--policy rnd`: transitions per update (URLB: 1024).
+    /// `--policy rnd`: transitions per update (URLB: 1024; POPGym default 128).
     #[arg(long)]
     pub batch: Option<usize>,
     /// `--policy rnd`: uniform-random steps before learning starts (URLB: 4000).
@@ -74,28 +91,99 @@ pub struct CollectArgs {
     /// `--policy rnd`: one update every this many environment steps (URLB: 2).
     #[arg(long)]
     pub update_every: Option<usize>,
+    /// `--policy rnd`, discrete actions: probability of a uniform action (default 0.1).
+    #[arg(long)]
+    pub epsilon: Option<f64>,
+    /// `--policy rnd`: Adam learning rate of all its networks (URLB: 1e-4; POPGym discrete
+    /// default 1e-3).
+    #[arg(long)]
+    pub lr: Option<f64>,
+}
+
+/// Whether `name` is one of the 15 POPGym settings (canonical name).
+pub fn is_popgym(name: &str) -> bool {
+    envs::popgym::registry().iter().any(|e| e.name == name)
+}
+
+/// The CPU-sized RND settings `fpmem collect` and `fpmem experiment popgym` use for a POPGym
+/// environment: for both explorers hidden widths 128, RND output 32, batch 128 (URLB: 1024,
+/// 512, 1024), URLB's schedule (4000 seed steps, one update every 2 steps); lr 1e-4 (URLB's)
+/// for the continuous explorer, 1e-3 and ε = 0.1 for the discrete one ([`RndDqnConfig`]).
+/// Returns `(continuous, discrete)`; the one that does not fit the action space is unused.
+pub fn popgym_rnd_configs(spec: &EnvSpec) -> (RndConfig, RndDqnConfig) {
+    let (h, r, b) = (128, 32, 128);
+    let ddpg = RndConfig::new(spec.obs_dim(), spec.action_space.width())
+        .with_hidden(h)
+        .with_rnd_hidden(h)
+        .with_rnd_rep_dim(r)
+        .with_batch_size(b);
+    let n = match spec.action_space {
+        envs::ActionSpace::Discrete(n) => n,
+        envs::ActionSpace::Continuous { .. } => 2,
+    };
+    let dqn = RndDqnConfig::new(spec.obs_dim(), n)
+        .with_hidden(h)
+        .with_rnd_hidden(h)
+        .with_rnd_rep_dim(r)
+        .with_batch_size(b);
+    (ddpg, dqn)
+}
+
+/// The RND settings of an environment: [`popgym_rnd_configs`] for POPGym, URLB's for the rest
+/// (the discrete one then only matters for a discrete space, which only POPGym has).
+pub fn default_rnd_configs(spec: &EnvSpec) -> (RndConfig, RndDqnConfig) {
+    if is_popgym(&spec.name) {
+        popgym_rnd_configs(spec)
+    } else {
+        let (_, dqn) = popgym_rnd_configs(spec);
+        (
+            RndConfig::new(spec.obs_dim(), spec.action_space.width()),
+            dqn,
+        )
+    }
 }
 
 impl CollectArgs {
-    /// The RND settings these arguments describe (URLB's defaults where no flag is given).
-    pub fn rnd_config(&self, obs_dim: usize, action_dim: usize) -> RndConfig {
-        let mut c = RndConfig::new(obs_dim, action_dim);
+    /// What to collect: `--transitions`, else `--episodes` (default 100).
+    pub fn budget(&self) -> Budget {
+        match (self.transitions, self.episodes) {
+            (Some(t), _) => Budget::Transitions(t),
+            (None, e) => Budget::Episodes(e.unwrap_or(100)),
+        }
+    }
+
+    /// The RND settings these arguments describe for `spec` ([`default_rnd_configs`] where no
+    /// flag is given), `(continuous, discrete)`.
+    pub fn rnd_configs(&self, spec: &EnvSpec) -> (RndConfig, RndDqnConfig) {
+        let (mut c, mut d) = default_rnd_configs(spec);
         if let Some(h) = self.hidden {
             c = c.with_hidden(h).with_rnd_hidden(h);
+            d = d.with_hidden(h).with_rnd_hidden(h);
         }
         if let Some(r) = self.rnd_rep_dim {
             c = c.with_rnd_rep_dim(r);
+            d = d.with_rnd_rep_dim(r);
         }
         if let Some(b) = self.batch {
             c = c.with_batch_size(b);
+            d = d.with_batch_size(b);
         }
         if let Some(s) = self.seed_steps {
             c = c.with_seed_steps(s);
+            d = d.with_seed_steps(s);
         }
         if let Some(u) = self.update_every {
             c = c.with_update_every(u);
+            d = d.with_update_every(u);
         }
-        c
+        if let Some(e) = self.epsilon {
+            d = d.with_epsilon(e);
+        }
+        if let Some(lr) = self.lr {
+            c = c.with_lr(lr);
+            d = d.with_lr(lr);
+        }
+        (c, d)
     }
 
     fn rnd_flags_given(&self) -> bool {
@@ -104,36 +192,44 @@ impl CollectArgs {
             || self.batch.is_some()
             || self.seed_steps.is_some()
             || self.update_every.is_some()
+            || self.epsilon.is_some()
+            || self.lr.is_some()
     }
 }
 
-fn report_progress(bar: &ProgressBar) -> impl FnMut(&CollectProgress) + '_ {
+fn report_progress(bar: &ProgressBar, budget: Budget) -> impl FnMut(&CollectProgress) + '_ {
     move |p: &CollectProgress| {
-        bar.set_position(p.episodes_done as u64);
+        bar.set_position(match budget {
+            Budget::Episodes(_) => p.episodes_done,
+            Budget::Transitions(_) => p.transitions_done,
+        } as u64);
         if let Some(s) = &p.status {
             bar.set_message(s.clone());
         }
     }
 }
 
-/// Collects with the RND explorer on backend `B` (see [`explore::RndAgent`]); returns the buffer
-/// directory.
+/// Collects `budget` with the RND explorer that fits the environment's action space
+/// ([`RndExplorer`]: `ddpg` for a box, `dqn` for a discrete space) on backend `B`; returns the
+/// buffer directory.
+#[allow(clippy::too_many_arguments)]
 pub fn collect_rnd<B: AutodiffBackend>(
     env: &mut dyn ContextualEnv,
-    config: &RndConfig,
-    episodes: usize,
+    ddpg: &RndConfig,
+    dqn: &RndDqnConfig,
+    budget: Budget,
     seed: u64,
     out: &Path,
     device: &B::Device,
     progress: &mut dyn FnMut(&CollectProgress),
 ) -> Result<PathBuf> {
     let space = env.spec().action_space.clone();
-    let mut agent = config.init::<B>(&space, device, seed)?;
-    explore::collect(env, &mut agent, episodes, seed, out, progress)
+    let mut agent = RndExplorer::<B>::new(&space, ddpg, dqn, device, seed)?;
+    explore::collect_budget(env, &mut agent, budget, seed, out, progress)
 }
 
 /// Collects `episodes` episodes of `env` with `policy` into `out` (ExORL layout) and returns the
-/// buffer directory. Deterministic given `seed`. `Rnd` runs URLB's full-size settings on the
+/// buffer directory. Deterministic given `seed`. `Rnd` runs [`default_rnd_configs`] on the
 /// ndarray backend; for other settings or backends use [`collect_rnd`].
 pub fn collect(
     env: &mut dyn ContextualEnv,
@@ -142,20 +238,21 @@ pub fn collect(
     seed: u64,
     out: &Path,
 ) -> Result<PathBuf> {
+    let budget = Budget::Episodes(episodes);
     let bar = progress::bar(episodes as u64, policy.name());
-    let mut on_progress = report_progress(&bar);
+    let mut on_progress = report_progress(&bar, budget);
     let dir = match policy {
         CollectPolicy::Random => {
             let mut explorer = RandomExplorer::new(env.spec().action_space.clone(), seed);
             explore::collect(env, &mut explorer, episodes, seed, out, &mut on_progress)
         }
         CollectPolicy::Rnd => {
-            let spec = env.spec().clone();
-            let cfg = RndConfig::new(spec.obs_dim(), spec.action_space.width());
+            let (ddpg, dqn) = default_rnd_configs(&env.spec().clone());
             collect_rnd::<Autodiff<burn::backend::NdArray>>(
                 env,
-                &cfg,
-                episodes,
+                &ddpg,
+                &dqn,
+                budget,
                 seed,
                 out,
                 &Default::default(),
@@ -167,15 +264,25 @@ pub fn collect(
     dir
 }
 
+/// The environment a dataset was collected on, read from its layout
+/// (`<root>/<env>/<collector>/buffer/<episode>.npz`); `None` for a dataset held elsewhere.
+pub fn dataset_env(ds: &Dataset) -> Option<String> {
+    let file = ds.files().first()?;
+    let env = file.parent()?.parent()?.parent()?.file_name()?.to_str()?;
+    envs::make(env, &EnvOptions::default()).ok()?;
+    Some(env.to_string())
+}
+
 /// Runs `fpmem collect`.
 pub fn run(args: CollectArgs) -> CliResult {
-    if args.episodes == 0 {
-        return Err("--episodes must be at least 1".into());
+    let budget = args.budget();
+    if budget.amount() == 0 {
+        return Err("--episodes and --transitions must be at least 1".into());
     }
     if args.policy == CollectPolicy::Random && args.rnd_flags_given() {
         return Err(
-            "--hidden, --rnd-rep-dim, --batch, --seed-steps and --update-every apply to \
-                    --policy rnd only"
+            "--hidden, --rnd-rep-dim, --batch, --seed-steps, --update-every, --epsilon and --lr apply \
+             to --policy rnd only"
                 .into(),
         );
     }
@@ -185,42 +292,62 @@ pub fn run(args: CollectArgs) -> CliResult {
     )?;
     let spec = env.spec().clone();
     let started = Instant::now();
-    let bar = progress::bar(args.episodes as u64, args.policy.name());
-    let mut on_progress = report_progress(&bar);
+    let bar = progress::bar(budget.amount() as u64, args.policy.name());
+    let mut on_progress = report_progress(&bar, budget);
     let dir = match args.policy {
         CollectPolicy::Random => {
             let mut explorer: Box<dyn Explorer> =
                 Box::new(RandomExplorer::new(spec.action_space.clone(), args.seed));
-            explore::collect(
+            explore::collect_budget(
                 env.as_mut(),
                 explorer.as_mut(),
-                args.episodes,
+                budget,
                 args.seed,
                 &args.out,
                 &mut on_progress,
             )?
         }
         CollectPolicy::Rnd => {
-            let cfg = args.rnd_config(spec.obs_dim(), spec.action_space.width());
-            eprintln!(
-                "rnd: hidden {}, rnd {}→{}, batch {}, update every {} steps after {} seed \
-                 steps, lr {}, {}-step returns, γ {}, backend {:?}",
-                cfg.hidden,
-                cfg.rnd_hidden,
-                cfg.rnd_rep_dim,
-                cfg.batch_size,
-                cfg.update_every,
-                cfg.seed_steps,
-                cfg.lr,
-                cfg.nstep,
-                cfg.gamma,
-                args.backend
-            );
+            let (cfg, dqn) = args.rnd_configs(&spec);
+            if spec.action_space.is_discrete() {
+                eprintln!(
+                    "rnd (double DQN, ε-greedy ε {}): hidden {}, rnd {}→{}, batch {}, update \
+                     every {} steps after {} seed steps, lr {}, {}-step returns, γ {}, backend \
+                     {:?}",
+                    dqn.epsilon,
+                    dqn.hidden,
+                    dqn.rnd_hidden,
+                    dqn.rnd_rep_dim,
+                    dqn.batch_size,
+                    dqn.update_every,
+                    dqn.seed_steps,
+                    dqn.lr,
+                    dqn.nstep,
+                    dqn.gamma,
+                    args.backend
+                );
+            } else {
+                eprintln!(
+                    "rnd (DDPG): hidden {}, rnd {}→{}, batch {}, update every {} steps after {} \
+                     seed steps, lr {}, {}-step returns, γ {}, backend {:?}",
+                    cfg.hidden,
+                    cfg.rnd_hidden,
+                    cfg.rnd_rep_dim,
+                    cfg.batch_size,
+                    cfg.update_every,
+                    cfg.seed_steps,
+                    cfg.lr,
+                    cfg.nstep,
+                    cfg.gamma,
+                    args.backend
+                );
+            }
             crate::with_backend!(args.backend, |Bk, device| {
                 collect_rnd::<Autodiff<Bk>>(
                     env.as_mut(),
                     &cfg,
-                    args.episodes,
+                    &dqn,
+                    budget,
                     args.seed,
                     &args.out,
                     &device,
@@ -234,20 +361,13 @@ pub fn run(args: CollectArgs) -> CliResult {
     let secs = started.elapsed().as_secs_f64();
     let ds = Dataset::load(&dir)?;
     println!(
-        "wrote {} episodes to {} in {secs:.1} s",
+        "wrote {} episodes ({} transitions) to {} in {secs:.1} s ({:.3} ms per transition)",
         ds.num_episodes(),
-        dir.display()
+        ds.num_transitions(),
+        dir.display(),
+        1e3 * secs / ds.num_transitions().max(1) as f64
     );
     println!("{}", DatasetInfo::of(&ds));
-    match CoverageGrid::for_env(&spec.name) {
-        Some(grid) => {
-            let c = grid.of_dataset(&ds)?;
-            println!(
-                "coverage: {} distinct cells of the grid {grid} over {} physics states",
-                c.cells, c.states
-            );
-        }
-        None => println!("coverage: no coverage grid is defined for `{}`", spec.name),
-    }
+    println!("{}", DatasetCoverage::of(&ds, &spec.name)?);
     Ok(0)
 }

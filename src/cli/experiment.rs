@@ -10,8 +10,8 @@
 
 use super::CliResult;
 use super::backend::BackendKind;
-use super::collect::{CollectPolicy, collect_rnd};
-use crate::explore::{self, RandomExplorer, RndConfig};
+use super::collect::{CollectPolicy, collect_rnd, popgym_rnd_configs};
+use crate::explore::{self, Budget, RandomExplorer, RndConfig};
 use crate::report::exorl::Selection;
 use crate::train::TrainConfig;
 use crate::train::exorl::{DatasetNeed, DynamicsExperiment, EnvironmentExperiment};
@@ -253,10 +253,27 @@ pub struct PopgymArgs {
     /// Learning steps (overrides the preset).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Random-policy episodes collected per environment for the shared dataset (default: the
-    /// preset's `collect_episodes`).
-    #[arg(long)]
+    /// Exploration policy of the shared per-environment datasets: `rnd` (the paper's: RND's
+    /// intrinsic reward, a double DQN for the discrete CartPole and RepeatPrevious, URLB's DDPG
+    /// for Pendulum; CPU-sized networks, see `fpmem collect`) or `random` (uniform actions).
+    #[arg(long, value_enum, default_value_t = CollectPolicy::Rnd)]
+    pub explorer: CollectPolicy,
+    /// Episodes per environment's dataset. Default for `--explorer random`: the preset's
+    /// `collect_episodes` (500 for `reduced`); with `--explorer rnd` a number of episodes
+    /// instead of `--transitions`.
+    #[arg(long, conflicts_with = "transitions")]
     pub episodes: Option<usize>,
+    /// Transitions per environment's dataset (whole episodes until at least this many).
+    /// Default for `--explorer rnd`: 5,000,000 with preset `paper` (the paper's 5M RND steps),
+    /// 50,000 otherwise (about a minute per environment on one CPU core).
+    #[arg(long)]
+    pub transitions: Option<usize>,
+    /// `--explorer rnd`: hidden width of its networks (default 128).
+    #[arg(long)]
+    pub rnd_hidden: Option<usize>,
+    /// `--explorer rnd`: transitions per update (default 128).
+    #[arg(long)]
+    pub rnd_batch: Option<usize>,
     /// Runs trained in parallel.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
@@ -266,6 +283,98 @@ pub struct PopgymArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendKind::Ndarray)]
     pub backend: BackendKind,
+}
+
+/// RND transitions per POPGym dataset with a preset other than `paper` (measured at ~1.2 ms
+/// per transition on one CPU core, release build: about a minute per environment).
+pub const POPGYM_RND_TRANSITIONS: usize = 50_000;
+
+/// RND transitions per POPGym dataset with preset `paper`: the paper's 5M RND steps.
+pub const POPGYM_RND_TRANSITIONS_PAPER: usize = 5_000_000;
+
+impl PopgymArgs {
+    /// What each environment's dataset collects (module docs of the flags): `--transitions` or
+    /// `--episodes` when given, else 5M (preset `paper`) or [`POPGYM_RND_TRANSITIONS`]
+    /// transitions for `rnd`, the preset's `collect_episodes` episodes for `random`.
+    pub fn budget(&self, base: &TrainConfig) -> Budget {
+        match (self.transitions, self.episodes, self.explorer) {
+            (Some(t), _, _) => Budget::Transitions(t),
+            (None, Some(e), _) => Budget::Episodes(e),
+            (None, None, CollectPolicy::Random) => Budget::Episodes(base.collect_episodes),
+            (None, None, CollectPolicy::Rnd) => Budget::Transitions(if self.preset == "paper" {
+                POPGYM_RND_TRANSITIONS_PAPER
+            } else {
+                POPGYM_RND_TRANSITIONS
+            }),
+        }
+    }
+}
+
+/// Collects the shared dataset of every environment of `runs` that lacks one ([`sweep::
+/// prepare_datasets_with`]) with the experiment's explorer, seed 0.
+fn prepare_popgym_datasets(runs: &[GridRun], args: &PopgymArgs, budget: Budget) -> CliResult {
+    if budget.amount() == 0 {
+        return Err("--episodes and --transitions must be at least 1".into());
+    }
+    let name = args.explorer.name();
+    let mut collect =
+        |env: &mut dyn crate::envs::ContextualEnv, root: &std::path::Path| -> crate::Result<()> {
+            let t = Instant::now();
+            let env_name = env.spec().name.clone();
+            eprintln!("collecting {} of {env_name} with {name}", budget.describe());
+            let bar = super::progress::bar(budget.amount() as u64, name);
+            let mut on_progress = |p: &explore::CollectProgress| {
+                bar.set_position(match budget {
+                    Budget::Episodes(_) => p.episodes_done,
+                    Budget::Transitions(_) => p.transitions_done,
+                } as u64);
+                if let Some(s) = &p.status {
+                    bar.set_message(s.clone());
+                }
+            };
+            let dir = match args.explorer {
+                CollectPolicy::Random => {
+                    let mut ex = RandomExplorer::new(env.spec().action_space.clone(), 0);
+                    explore::collect_budget(env, &mut ex, budget, 0, root, &mut on_progress)?
+                }
+                CollectPolicy::Rnd => {
+                    let (mut ddpg, mut dqn) = popgym_rnd_configs(&env.spec().clone());
+                    if let Some(h) = args.rnd_hidden {
+                        ddpg = ddpg.with_hidden(h).with_rnd_hidden(h);
+                        dqn = dqn.with_hidden(h).with_rnd_hidden(h);
+                    }
+                    if let Some(b) = args.rnd_batch {
+                        ddpg = ddpg.with_batch_size(b);
+                        dqn = dqn.with_batch_size(b);
+                    }
+                    let r: Result<PathBuf, Box<dyn std::error::Error>> =
+                        crate::with_backend!(args.backend, |Bk, device| {
+                            collect_rnd::<Autodiff<Bk>>(
+                                env,
+                                &ddpg,
+                                &dqn,
+                                budget,
+                                0,
+                                root,
+                                &device,
+                                &mut on_progress,
+                            )
+                            .map_err(Box::<dyn std::error::Error>::from)
+                        });
+                    r.map_err(|e| crate::Error::InvalidConfig(e.to_string()))?
+                }
+            };
+            bar.finish_and_clear();
+            let ds = crate::data::Dataset::load(&dir)?;
+            eprintln!(
+                "  done in {:.0} s\n{}",
+                t.elapsed().as_secs_f64(),
+                explore::DatasetCoverage::of(&ds, &env_name)?
+            );
+            Ok(())
+        };
+    sweep::prepare_datasets_with(runs, budget, &mut collect)?;
+    Ok(0)
 }
 
 /// The random-policy MMER of each environment under this experiment's protocol (as many seeds,
@@ -312,19 +421,30 @@ fn run_popgym(args: PopgymArgs) -> CliResult {
     for e in &args.envs {
         crate::envs::make(e, &crate::envs::EnvOptions::default())?;
     }
-    let runs = sweep::grid(&base, &methods, &args.envs, &args.seeds, &args.out);
+    let budget = args.budget(&base);
+    let runs = sweep::grid(
+        &base,
+        &methods,
+        &args.envs,
+        &args.seeds,
+        &args.out,
+        args.explorer.name(),
+    );
     eprintln!(
-        "{} runs ({} methods × {} envs × {} seeds), {} steps each, {} in parallel → {}",
+        "{} runs ({} methods × {} envs × {} seeds), {} steps each, {} in parallel, datasets: {} \
+         {} → {}",
         runs.len(),
         methods.len(),
         args.envs.len(),
         args.seeds.len(),
         base.steps,
         args.jobs,
+        budget.describe(),
+        args.explorer.name(),
         args.out.display()
     );
     let t = Instant::now();
-    sweep::prepare_datasets(&runs, args.episodes.unwrap_or(base.collect_episodes))?;
+    prepare_popgym_datasets(&runs, &args, budget)?;
     let failed = train_grid(
         &runs,
         args.jobs,
@@ -410,6 +530,7 @@ fn prepare_exorl_datasets(
                 }
                 CollectPolicy::Rnd => {
                     let spec = env.spec().clone();
+                    let (_, dqn) = popgym_rnd_configs(&spec);
                     let mut cfg = RndConfig::new(spec.obs_dim(), spec.action_space.width());
                     if let Some(h) = common.rnd_hidden {
                         cfg = cfg.with_hidden(h).with_rnd_hidden(h);
@@ -422,7 +543,8 @@ fn prepare_exorl_datasets(
                             collect_rnd::<Autodiff<Bk>>(
                                 env,
                                 &cfg,
-                                episodes,
+                                &dqn,
+                                Budget::Episodes(episodes),
                                 need.seed,
                                 dir,
                                 &device,

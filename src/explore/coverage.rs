@@ -83,7 +83,7 @@ pub struct CoverageGrid {
 }
 
 /// The coverage of a set of states.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Coverage {
     /// Distinct cells visited.
     pub cells: usize,

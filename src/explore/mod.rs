@@ -1,6 +1,7 @@
 //! Exploration for collecting offline datasets (`fpmem collect`): URLB's RND explorer — DDPG
-//! trained on RND's intrinsic reward, with the settings of `dmc.md` §8.3 — and uniformly random
-//! actions, both writing ExORL-layout episodes; and a state-coverage measure to compare them.
+//! trained on RND's intrinsic reward, with the settings of `dmc.md` §8.3 — its discrete-action
+//! counterpart (a double DQN on the same intrinsic reward), and uniformly random actions, all
+//! writing ExORL-layout episodes; and coverage measures to compare them.
 //!
 //! - [`rnd`]: the RND module (predictor, frozen target, batch-statistics normaliser, running
 //!   variance of the prediction error).
@@ -8,9 +9,14 @@
 //! - [`replay`]: whole episodes, sampled as n-step transitions.
 //! - [`agent`]: [`RndConfig`] (URLB's defaults) and [`RndAgent`], which wires the three together
 //!   with the behaviour policy and the update schedule.
-//! - [`collect`](mod@collect): the [`Explorer`] trait, [`RandomExplorer`], and the loop that
-//!   writes the episodes.
+//! - [`dqn`]: a double DQN, and [`rnd_dqn`]: [`RndDqnConfig`] / [`RndDqnAgent`], the RND
+//!   explorer for discrete actions (ε-greedy on Q learnt from the intrinsic reward).
+//! - [`collect`](mod@collect): the [`Explorer`] trait, [`RandomExplorer`], [`RndExplorer`] (the
+//!   RND explorer that fits an action space), [`Budget`] and the loop that writes the episodes.
 //! - [`coverage`]: distinct cells visited in a grid over a few physics-state coordinates.
+//! - [`dataset_coverage`]: [`DatasetCoverage`], the episode-length distribution and the POPGym
+//!   families' measures (CartPole balanced past step 100, Pendulum upright, RepeatPrevious
+//!   action entropy).
 //! - [`init`]: orthogonal initialisation drawn on the host.
 //!
 //! Everything random (weights, action noise, replay sampling) comes from `ChaCha8Rng`s seeded by
@@ -53,13 +59,21 @@
 pub mod agent;
 pub mod collect;
 pub mod coverage;
+pub mod dataset_coverage;
 pub mod ddpg;
+pub mod dqn;
 pub mod init;
 pub mod replay;
 pub mod rnd;
+pub mod rnd_dqn;
 
 pub use agent::{RndAgent, RndConfig, RndMetrics};
-pub use collect::{CollectProgress, Explorer, RandomExplorer, collect};
+pub use collect::{
+    Budget, CollectProgress, Explorer, RandomExplorer, RndExplorer, collect, collect_budget,
+};
 pub use coverage::{Coverage, CoverageGrid};
+pub use dataset_coverage::{DatasetCoverage, FamilyMeasure, LengthStats};
+pub use dqn::{Dqn, DqnConfig};
 pub use replay::{EpisodeReplay, NStepBatch, nstep_return};
 pub use rnd::{Rnd, RndNetConfig, RunningVar};
+pub use rnd_dqn::{RndDqnAgent, RndDqnConfig};

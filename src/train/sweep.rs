@@ -5,8 +5,11 @@
 //! resumes interrupted ones from their checkpoint ([`super::resume`]) and starts the rest, so an
 //! interruption never loses finished work. Re-running it with a larger `--steps` (and nothing
 //! else changed) trains the finished runs on from their checkpoints ([`super::extend`]). Every environment's dataset is collected once into
-//! `out/datasets/` (random policy, seed 0) and shared by all methods and seeds, as one dataset
-//! per environment in the paper.
+//! `out/datasets/<env>/<collector>/` (seed 0; `fpmem experiment popgym` collects with RND by
+//! default, `--explorer random` for uniformly random actions) and shared by all methods and
+//! seeds, as one dataset per environment in the paper. A collection is written to a hidden
+//! partial folder and renamed into place when complete, so an interrupted one is collected
+//! anew rather than trained on.
 //!
 //! Reproducibility: a run is deterministic given its seed when it trains alone in its process
 //! (`--jobs 1`, or `fpmem train`). Burn's ndarray backend has one random generator per
@@ -17,7 +20,9 @@
 use super::{AgentKind, TrainConfig};
 use crate::cli::collect::{CollectPolicy, collect};
 use crate::data::Dataset;
-use crate::envs::{self, EnvOptions};
+use crate::data::npz::parse_episode_file_name;
+use crate::envs::{self, ContextualEnv, EnvOptions};
+use crate::explore::Budget;
 use crate::memory::MemoryKind;
 use crate::{Error, Result};
 use burn::tensor::backend::AutodiffBackend;
@@ -79,13 +84,15 @@ pub enum RunOutcome {
 }
 
 /// The runs of `methods × envs × seeds` over `base` under `out`, with the shared dataset of
-/// each environment. Stack methods use windows of at most 4 steps (their frame stack).
+/// each environment, `out/datasets/<env>/<collector>/buffer` (`collector`: `random`, `rnd`).
+/// Stack methods use windows of at most 4 steps (their frame stack).
 pub fn grid(
     base: &TrainConfig,
     methods: &[Method],
     env_names: &[String],
     seeds: &[u64],
     out: &Path,
+    collector: &str,
 ) -> Vec<GridRun> {
     let mut runs = Vec::new();
     for env in env_names {
@@ -101,7 +108,7 @@ pub fn grid(
                     // nothing but compute.
                     c.window = c.window.min(4);
                 }
-                c.dataset = Some(Dataset::buffer_dir(out.join("datasets"), env, "random"));
+                c.dataset = Some(Dataset::buffer_dir(out.join("datasets"), env, collector));
                 runs.push(GridRun {
                     dir: out.join(env).join(m.name()).join(format!("seed{seed}")),
                     config: c,
@@ -113,11 +120,51 @@ pub fn grid(
 }
 
 /// Collects the shared dataset of every environment of `runs` that lacks one
-/// (`episodes` random-policy episodes, seed 0).
+/// (`episodes` random-policy episodes, seed 0); see [`prepare_datasets_with`].
 ///
 /// # Errors
-/// Unknown environments, I/O errors.
+/// Unknown environments, a present dataset of another size, I/O errors.
 pub fn prepare_datasets(runs: &[GridRun], episodes: usize) -> Result<()> {
+    prepare_datasets_with(
+        runs,
+        Budget::Episodes(episodes),
+        &mut |env: &mut dyn ContextualEnv, root: &Path| {
+            collect(env, CollectPolicy::Random, episodes, 0, root).map(|_| ())
+        },
+    )
+}
+
+/// The episode lengths of a buffer directory, in episode order, read from the ExORL file
+/// names (`<stamp>_<index>_<length>.npz`).
+fn stored_lengths(buffer: &Path) -> Result<Vec<usize>> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(buffer).map_err(|e| Error::io(buffer, e))? {
+        let path = entry.map_err(|e| Error::io(buffer, e))?.path();
+        if path.extension().is_some_and(|x| x == "npz")
+            && let Some((idx, len)) = parse_episode_file_name(&path)
+        {
+            found.push((idx, len as usize));
+        }
+    }
+    found.sort_unstable();
+    Ok(found.into_iter().map(|(_, l)| l).collect())
+}
+
+/// Collects the shared dataset of every environment of `runs` that lacks one with `collect`
+/// (called as `collect(env, root)` to write `<root>/<env>/<collector>/buffer`, the collector
+/// being the last-but-one component of the runs' dataset path), into a hidden partial root
+/// `datasets/.<env>-<collector>.partial` that is renamed into place once `collect` returns. A
+/// dataset already in place is reused if it holds what `budget` collects
+/// ([`Budget::matches`]) and refused otherwise, so that a root collected with other settings is
+/// not silently trained on.
+///
+/// # Errors
+/// Unknown environments, a present dataset of another size, the collector's errors, I/O errors.
+pub fn prepare_datasets_with(
+    runs: &[GridRun],
+    budget: Budget,
+    collect: &mut dyn FnMut(&mut dyn ContextualEnv, &Path) -> Result<()>,
+) -> Result<()> {
     let mut done: Vec<&str> = Vec::new();
     for r in runs {
         let Some(buffer) = &r.config.dataset else {
@@ -127,19 +174,40 @@ pub fn prepare_datasets(runs: &[GridRun], episodes: usize) -> Result<()> {
             continue;
         }
         done.push(&r.config.env);
+        // buffer = root/<env>/<collector>/buffer
+        let bad = || Error::InvalidConfig(format!("bad dataset path {}", buffer.display()));
+        let collector_dir = buffer.parent().ok_or_else(bad)?;
+        let collector = collector_dir
+            .file_name()
+            .and_then(|s| s.to_str())
+            .ok_or_else(bad)?;
+        let env_dir = collector_dir.parent().ok_or_else(bad)?;
+        let root = env_dir.parent().ok_or_else(bad)?;
         if buffer.exists() {
-            continue;
+            let lens = stored_lengths(buffer)?;
+            if budget.matches(&lens) {
+                continue;
+            }
+            return Err(Error::InvalidConfig(format!(
+                "dataset {} holds {} episodes ({} transitions), but {} were asked for: pass the \
+                 matching --episodes/--transitions, another --out, or remove the folder to \
+                 collect anew",
+                buffer.display(),
+                lens.len(),
+                lens.iter().sum::<usize>(),
+                budget.describe()
+            )));
         }
-        // buffer = root/<env>/random/buffer
-        let root = buffer
-            .parent()
-            .and_then(Path::parent)
-            .and_then(Path::parent)
-            .ok_or_else(|| {
-                Error::InvalidConfig(format!("bad dataset path {}", buffer.display()))
-            })?;
+        let partial = root.join(format!(".{}-{collector}.partial", r.config.env));
+        if partial.exists() {
+            std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
+        }
         let mut env = envs::make(&r.config.env, &EnvOptions::default())?;
-        collect(env.as_mut(), CollectPolicy::Random, episodes, 0, root)?;
+        collect(env.as_mut(), &partial)?;
+        let collected = partial.join(&r.config.env).join(collector);
+        std::fs::create_dir_all(env_dir).map_err(|e| Error::io(env_dir, e))?;
+        std::fs::rename(&collected, collector_dir).map_err(|e| Error::io(collector_dir, e))?;
+        std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
     }
     Ok(())
 }
