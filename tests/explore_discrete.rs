@@ -52,7 +52,11 @@ fn double_q_target_by_hand() {
 /// A replay of a synthetic chain: from observation `[0, 0]`, action 0 ends the episode at
 /// once (terminated), action 1 goes on for 20 steps along `[t/20, 1]` (then truncated).
 fn chain_agent(seed: u64) -> explore::RndDqnAgent<B> {
-    let cfg = tiny(2, 2).with_nstep(1).with_lr(1e-3).with_seed_steps(0);
+    let cfg = tiny(2, 2)
+        .with_nstep(1)
+        .with_lr(1e-3)
+        .with_seed_steps(0)
+        .with_frame_stack(1);
     let mut agent = cfg
         .init::<B>(&envs::ActionSpace::Discrete(2), &Default::default(), seed)
         .unwrap();
@@ -132,7 +136,8 @@ fn behaviour_is_uniform_then_greedy_and_errors_are_errors() {
         seen.iter().all(|&c| c > 15),
         "seed steps are uniform: {seen:?}"
     );
-    let greedy = argmax(&agent.dqn().q_values(&[0.1, 0.2]).unwrap());
+    // The network sees the last two frames, here the same observation twice.
+    let greedy = argmax(&agent.dqn().q_values(&[0.1, 0.2, 0.1, 0.2]).unwrap());
     for _ in 0..10 {
         assert_eq!(
             agent.act(&[0.1, 0.2]).unwrap(),
@@ -427,7 +432,14 @@ fn the_popgym_experiment_collects_rnd_by_default() {
     let out = scratch("grid");
     let methods = [sweep::Method::parse("fb-gru").unwrap()];
     let env = "StatelessCartPoleEasy".to_string();
-    let runs = sweep::grid(&reduced, &methods, &[env.clone()], &[0, 1], &out, "rnd");
+    let runs = sweep::grid(
+        &reduced,
+        &methods,
+        std::slice::from_ref(&env),
+        &[0, 1],
+        &out,
+        "rnd",
+    );
     assert_eq!(
         runs[0].config.dataset.as_deref(),
         Some(out.join("datasets").join(&env).join("rnd/buffer").as_path())

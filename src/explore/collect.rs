@@ -146,9 +146,9 @@ impl<B: AutodiffBackend> Explorer for RndDqnAgent<B> {
 /// their episodes under the collector name `rnd`.
 pub enum RndExplorer<B: AutodiffBackend> {
     /// Continuous actions.
-    Ddpg(RndAgent<B>),
+    Ddpg(Box<RndAgent<B>>),
     /// Discrete actions.
-    Dqn(RndDqnAgent<B>),
+    Dqn(Box<RndDqnAgent<B>>),
 }
 
 impl<B: AutodiffBackend> RndExplorer<B> {
@@ -167,25 +167,25 @@ impl<B: AutodiffBackend> RndExplorer<B> {
     ) -> Result<Self> {
         Ok(match action_space {
             ActionSpace::Discrete(_) => {
-                RndExplorer::Dqn(dqn.init::<B>(action_space, device, seed)?)
+                RndExplorer::Dqn(Box::new(dqn.init::<B>(action_space, device, seed)?))
             }
             ActionSpace::Continuous { .. } => {
-                RndExplorer::Ddpg(ddpg.init::<B>(action_space, device, seed)?)
+                RndExplorer::Ddpg(Box::new(ddpg.init::<B>(action_space, device, seed)?))
             }
         })
     }
 
     fn inner(&self) -> &dyn Explorer {
         match self {
-            RndExplorer::Ddpg(a) => a,
-            RndExplorer::Dqn(a) => a,
+            RndExplorer::Ddpg(a) => a.as_ref(),
+            RndExplorer::Dqn(a) => a.as_ref(),
         }
     }
 
     fn inner_mut(&mut self) -> &mut dyn Explorer {
         match self {
-            RndExplorer::Ddpg(a) => a,
-            RndExplorer::Dqn(a) => a,
+            RndExplorer::Ddpg(a) => a.as_mut(),
+            RndExplorer::Dqn(a) => a.as_mut(),
         }
     }
 

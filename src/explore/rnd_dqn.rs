@@ -18,13 +18,15 @@
 //! `r_int > 0` and a termination stops the sum, longer episodes earn more intrinsic reward: on
 //! CartPole the explorer learns to keep the pole up, which random actions rarely do.
 //!
-//! What it sees: the environment's observation only — for POPGym a partial one (CartPole's
-//! `[x, θ]`, Pendulum's `[cos θ, sin θ]`, RepeatPrevious's newest suit), with no memory. A
-//! memoryless policy on the partial observation is enough to explore (it only has to reach new
-//! observations, not act optimally), and RND's novelty is measured on the same observation the
-//! continuous explorer measures it on (for the DeepMind-Control domains, the unoccluded
-//! observation the datasets are collected with). The physics state is stored in the dataset
-//! but never shown to the explorer.
+//! What it sees: the environment's observations only — for POPGym partial ones (CartPole's
+//! `[x, θ]`, RepeatPrevious's newest suit) — stacked over the last `frame_stack` steps (2 by
+//! default: `[o_{t−1}, o_t]`, from which CartPole's velocities can be read; a single
+//! position-only frame cannot tell a rising pole from a falling one). The explorer has no other
+//! memory; it only has to reach new observations, not act optimally. RND's novelty is measured
+//! on the same input (the stacked observations), as the continuous explorer measures it on its
+//! observation (for the DeepMind-Control domains, the unoccluded observation the datasets are
+//! collected with). The physics state is stored in the dataset but never shown to the explorer;
+//! the dataset stores the environment's own observations, not the stack.
 
 use super::dqn::{Dqn, DqnBatch, DqnConfig, DqnMetrics, argmax};
 use super::replay::EpisodeReplay;
@@ -73,6 +75,11 @@ pub struct RndDqnConfig {
     /// Probability of a uniform action after the seed steps.
     #[config(default = 0.1)]
     pub epsilon: f64,
+    /// The explorer's input is the last `frame_stack` observations, concatenated oldest first
+    /// (the reset observation repeated at the start of an episode), `[frame_stack · D]`: with
+    /// 2, position-only CartPole's velocities become inferable from one input.
+    #[config(default = 2)]
+    pub frame_stack: usize,
     /// n of the n-step returns.
     #[config(default = 3)]
     pub nstep: usize,
@@ -94,9 +101,15 @@ pub struct RndDqnConfig {
 }
 
 impl RndDqnConfig {
+    /// Width of the explorer's input (and of RND's and the replay's observations),
+    /// `frame_stack · obs_dim`.
+    pub fn input_dim(&self) -> usize {
+        self.frame_stack * self.obs_dim
+    }
+
     /// The DQN part.
     pub fn dqn(&self) -> DqnConfig {
-        DqnConfig::new(self.obs_dim, self.num_actions)
+        DqnConfig::new(self.input_dim(), self.num_actions)
             .with_hidden(self.hidden)
             .with_lr(self.lr)
             .with_tau(self.tau)
@@ -104,7 +117,7 @@ impl RndDqnConfig {
 
     /// The RND module's part.
     pub fn rnd(&self) -> RndNetConfig {
-        RndNetConfig::new(self.obs_dim)
+        RndNetConfig::new(self.input_dim())
             .with_hidden(self.rnd_hidden)
             .with_rep_dim(self.rnd_rep_dim)
             .with_lr(self.lr)
@@ -149,6 +162,9 @@ impl RndDqnConfig {
         if self.update_every == 0 {
             return Err(Error::InvalidConfig("update_every must be ≥ 1".into()));
         }
+        if self.frame_stack == 0 {
+            return Err(Error::InvalidConfig("frame_stack must be ≥ 1".into()));
+        }
         if !(0.0..=1.0).contains(&self.epsilon) {
             return Err(Error::InvalidConfig(format!(
                 "epsilon must lie in [0, 1], got {}",
@@ -159,7 +175,7 @@ impl RndDqnConfig {
         let dqn = self.dqn().init::<B>(&mut init_rng, device)?;
         let rnd = self.rnd().init::<B>(&mut init_rng, device)?;
         let replay = EpisodeReplay::new(
-            self.obs_dim,
+            self.input_dim(),
             1,
             self.nstep,
             self.gamma,
@@ -174,6 +190,7 @@ impl RndDqnConfig {
             device: device.clone(),
             steps: 0,
             last_action: None,
+            stacked: Vec::new(),
             episode_intrinsic: (0.0, 0),
             last_metrics: None,
         })
@@ -201,6 +218,8 @@ pub struct RndDqnAgent<B: AutodiffBackend> {
     device: B::Device,
     steps: u64,
     last_action: Option<usize>,
+    /// The last `frame_stack` observations, oldest first, `[frame_stack · D]`.
+    stacked: Vec<f32>,
     episode_intrinsic: (f64, usize),
     last_metrics: Option<RndDqnMetrics>,
 }
@@ -211,17 +230,15 @@ impl<B: AutodiffBackend> RndDqnAgent<B> {
     /// # Errors
     /// [`Error::Shape`] for an observation of the wrong width.
     pub fn begin_episode(&mut self, obs: &[f32]) -> Result<()> {
-        self.replay.start_episode(obs)?;
+        self.check_obs(obs)?;
+        self.stacked = obs.repeat(self.config.frame_stack);
+        self.replay.start_episode(&self.stacked)?;
         self.last_action = None;
         self.episode_intrinsic = (0.0, 0);
         Ok(())
     }
 
-    /// The behaviour action (an index) for `obs` (module docs).
-    ///
-    /// # Errors
-    /// [`Error::Shape`] for an observation of the wrong width.
-    pub fn act(&mut self, obs: &[f32]) -> Result<usize> {
+    fn check_obs(&self, obs: &[f32]) -> Result<()> {
         if obs.len() != self.config.obs_dim {
             return Err(Error::Shape {
                 what: "RND explorer observation".into(),
@@ -229,13 +246,41 @@ impl<B: AutodiffBackend> RndDqnAgent<B> {
                 got: format!("width {}", obs.len()),
             });
         }
+        Ok(())
+    }
+
+    /// Appends `obs` to the stacked input (the oldest frame drops out).
+    fn push_frame(&mut self, obs: &[f32]) {
+        let d = self.config.obs_dim;
+        if self.stacked.len() != self.config.input_dim() {
+            self.stacked = obs.repeat(self.config.frame_stack);
+        } else {
+            self.stacked.drain(..d);
+            self.stacked.extend_from_slice(obs);
+        }
+    }
+
+    /// The behaviour action (an index) for `obs`, the newest observation (module docs; the
+    /// network sees the stacked frames ending with it).
+    ///
+    /// # Errors
+    /// [`Error::Shape`] for an observation of the wrong width.
+    pub fn act(&mut self, obs: &[f32]) -> Result<usize> {
+        self.check_obs(obs)?;
+        let d = self.config.obs_dim;
+        if self.stacked.len() != self.config.input_dim()
+            || self.stacked[self.stacked.len() - d..] != *obs
+        {
+            // Not the observation the episode is at (e.g. no begin_episode): restart the stack.
+            self.stacked = obs.repeat(self.config.frame_stack);
+        }
         let n = self.config.num_actions;
         let a = if (self.steps as usize) < self.config.seed_steps
             || self.rng.random::<f64>() < self.config.epsilon
         {
             self.rng.random_range(0..n)
         } else {
-            argmax(&self.dqn.q_values(obs)?)
+            argmax(&self.dqn.q_values(&self.stacked)?)
         };
         self.last_action = Some(a);
         Ok(a)
@@ -265,8 +310,10 @@ impl<B: AutodiffBackend> RndDqnAgent<B> {
             && self.replay.can_sample();
         let metrics = if due { Some(self.update()?) } else { None };
         let discount = if terminated { 0.0 } else { 1.0 };
+        self.check_obs(next_obs)?;
+        self.push_frame(next_obs);
         self.replay
-            .push(&[action as f32], reward as f32, discount, next_obs)?;
+            .push(&[action as f32], reward as f32, discount, &self.stacked)?;
         if episode_over {
             self.replay.end_episode();
         }
@@ -280,7 +327,7 @@ impl<B: AutodiffBackend> RndDqnAgent<B> {
     /// [`Error::InvalidConfig`] if the replay has no finished episode of `nstep` steps;
     /// [`Error::NonFinite`] for a NaN/∞ loss.
     pub fn update(&mut self) -> Result<RndDqnMetrics> {
-        let d = self.config.obs_dim;
+        let d = self.config.input_dim();
         let b = self.replay.sample(self.config.batch_size, &mut self.rng)?;
         let n = b.len;
         let obs_in = Tensor::<B::InnerBackend, 2>::from_data(
