@@ -8,7 +8,7 @@
 //! batch 128). Measured on the 2-core development machine (release build, ndarray, the cores
 //! shared with other jobs), 10,000 StatelessCartPoleHard transitions: 4.9 ms per transition
 //! (wall) at widths 256 / batch 256, 1.7 ms at widths 128 / batch 128 (the default), i.e. about
-//! 1–2 minutes per 50,000 transitions.
+//! 1.5–3 minutes per 50,000 transitions (StatelessPendulumHard's DDPG: 3.6 ms).
 
 use super::backend::BackendKind;
 use super::{CliResult, progress};
