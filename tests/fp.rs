@@ -688,7 +688,7 @@ fn history_conditioned_b_reads_goal_windows_and_trains_inside_fb() {
     };
     let b = BNetConfig::new(3)
         .with_d_hidden(16)
-        .with_d_latent(8)
+        .with_d_latent(32) // wide: B's ReLU leaves several active units to normalise
         .with_memory(Some(gru(16)))
         .with_d_action(2)
         .init::<B>(&device)
@@ -698,16 +698,18 @@ fn history_conditioned_b_reads_goal_windows_and_trains_inside_fb() {
     let first = Tensor::<B, 1, burn::tensor::Int>::from_ints([0, 1, -2, 7], &device);
     let y = b.forward_window(x.clone(), first.clone()).unwrap();
     let norms = vec2(y.clone().square().sum_dim(1));
-    assert!(norms.iter().all(|n| (n - 8.0).abs() < 1e-3), "{norms:?}");
-    // An earlier goal, and an action, change B.
+    assert!(norms.iter().all(|n| (n - 32.0).abs() < 1e-3), "{norms:?}");
+    // An earlier goal, and an action, change B (bumped in every row: a row with a single active
+    // ReLU unit is normalised to a constant and would not move).
     let bump = |t: usize, c: usize| {
         let mut v: Vec<f32> = x.clone().into_data().into_vec().unwrap();
-        v[t * 5 + c] += 1.0; // row 0, token t, column c
+        for row in 0..4 {
+            v[row * 25 + t * 5 + c] += 1.0; // token t, column c
+        }
         Tensor::<B, 3>::from_data(TensorData::new(v, [4, 5, 5]), &device)
     };
     for (t, c, what) in [(0, 0, "the oldest goal"), (2, 4, "an action")] {
         let moved = (b.forward_window(bump(t, c), first.clone()).unwrap() - y.clone())
-            .slice([0..1, 0..8])
             .abs()
             .max()
             .into_scalar();

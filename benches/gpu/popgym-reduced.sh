@@ -36,6 +36,10 @@ done
 wait "$GRID"
 log "grid: $(tail -1 "$OUT/popgym.txt")"
 "$BIN/fpmem" report "$RUNS" --out "$OUT/report" > "$OUT/report.txt" 2>&1
+for d in "$RUNS"/datasets/*/*/buffer; do
+  echo "== $d" >> "$OUT/coverage.txt"
+  "$BIN/fpmem" dataset coverage "$d" >> "$OUT/coverage.txt" 2>&1
+done
 find "$RUNS" -name datasets -prune -o \( -name '*.jsonl' -o -name config.toml \) -print \
   | tar czf "$OUT/runs.tar.gz" -T -
 log "done"
