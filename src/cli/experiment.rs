@@ -660,8 +660,7 @@ fn exorl_report(
         stem,
         title,
         train,
-        selection,
-        agg,
+        (selection, agg),
         None,
     )?;
     println!("{}", files.report.to_markdown()?);

@@ -102,8 +102,7 @@ pub fn run(args: ReportArgs) -> CliResult {
             "exorl",
             &args.exorl_title,
             &train,
-            args.selection.into(),
-            args.task_aggregate.into(),
+            (args.selection.into(), args.task_aggregate.into()),
             args.exorl_max_step,
         )?;
         eprintln!(

@@ -58,7 +58,8 @@ pub struct ExorlFiles {
     pub report: exorl::ExorlReport,
 }
 
-/// Builds the ExORL report of `runs` (see [`exorl`]; checkpoints at steps ≤ `max_step`) and
+/// Builds the ExORL report of `runs` (see [`exorl`]; the checkpoint selection and all-task
+/// aggregate `(selection, agg)`; checkpoints at steps ≤ `max_step`) and
 /// writes `out/<stem>.md`,
 /// `out/<stem>.csv`, `out/<stem>_curves.png` and, with several evaluation Ks,
 /// `out/<stem>_dynamics.png`, creating `out`.
@@ -71,8 +72,7 @@ pub fn write_exorl_report(
     stem: &str,
     title: &str,
     train_dynamics: &[f64],
-    selection: exorl::Selection,
-    agg: exorl::TaskAggregate,
+    (selection, agg): (exorl::Selection, exorl::TaskAggregate),
     max_step: Option<u64>,
 ) -> Result<ExorlFiles> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;

@@ -429,11 +429,7 @@ fn labels_z<B: AutodiffBackend, A: Agent<B>>(
     device: &B::Device,
 ) -> Result<Option<Tensor<B::InnerBackend, 2>>> {
     let n = rewards.len();
-    let width = if n == 0 {
-        codec.obs_width()
-    } else {
-        goals.len() / n
-    };
+    let width = goals.len().checked_div(n).unwrap_or(codec.obs_width());
     let goals = Tensor::from_data(TensorData::new(goals, [n, width]), device);
     let rewards = Tensor::from_data(TensorData::new(rewards, [n, 1]), device);
     agent.task_z(goals, rewards)
