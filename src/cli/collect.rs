@@ -31,7 +31,7 @@ use std::time::Instant;
 pub enum CollectPolicy {
     /// Uniformly random actions.
     Random,
-    /// RND's intrinsic reward as the explorer's reward: URLB's DDPG explorer (`dmc.md` §8.3)
+    /// RND's intrinsic reward as the explorer's reward: URLB's DDPG explorer
     /// for continuous actions, a double DQN for discrete ones.
     Rnd,
 }

@@ -1,5 +1,5 @@
 //! Exploration for collecting offline datasets (`fpmem collect`): URLB's RND explorer — DDPG
-//! trained on RND's intrinsic reward, with the settings of `dmc.md` §8.3 — its discrete-action
+//! trained on RND's intrinsic reward, with URLB's settings — its discrete-action
 //! counterpart (a double DQN on the same intrinsic reward), and uniformly random actions, all
 //! writing ExORL-layout episodes; and coverage measures to compare them.
 //!

@@ -427,7 +427,7 @@ impl<B: AutodiffBackend> ActorNet<B> {
     }
 }
 
-/// The windows of one update (`algorithms.md` §2.2) with the episode step of each first row.
+/// The windows of one update (the sampler's, `crate::data::sampler`) with the episode step of each first row.
 #[derive(Debug, Clone)]
 pub(crate) struct UpdateWindows<B: Backend> {
     /// `O_t`, `[N, L, n_o]`.
@@ -471,7 +471,7 @@ impl<B: AutodiffBackend> UpdateWindows<B> {
 }
 
 /// The widths of F / ψ and π (shared by FB and HILP, whose successor net ψ has exactly F's
-/// architecture, `algorithms.md` §7.2).
+/// architecture, as in HILP).
 pub(crate) struct WindowNetShape<'a> {
     pub(crate) obs_dim: usize,
     pub(crate) action_dim: usize,

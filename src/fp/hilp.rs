@@ -1,4 +1,4 @@
-//! HILP with memory (HILP-M), `algorithms.md` §7, and the HILP-stack baseline — Hilbert
+//! HILP with memory (HILP-M), and the HILP-stack baseline — Hilbert
 //! foundation policies: a Hilbert representation φ of goals learnt by goal-conditioned value
 //! learning, successor features ψ of `ϕ = φ1 − running mean`, and an actor maximising `ψᵀz`.
 //!
