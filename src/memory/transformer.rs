@@ -224,14 +224,10 @@ impl<B: Backend> SigmaLinear<B> {
         crate::rows::linear_with(x, self.scaled_weight(), self.bias.as_ref().map(|b| b.val()))
     }
 
-    /// The same layer with `u, v` advanced by one power-iteration step on the current `W`.
+    /// The same layer with `u, v` advanced by one power-iteration step on the current `W`
+    /// ([`super::sigma_refresh::refresh_sigma`], which the agents apply to whole networks).
     pub fn power_iteration(self) -> Self {
-        let (u, v) = super::sigma_refresh::power_step(&self.weight.val(), self.v.val());
-        SigmaLinear {
-            u: self.u.map(|_| u),
-            v: self.v.map(|_| v),
-            ..self
-        }
+        super::sigma_refresh::refresh_sigma(self)
     }
 }
 
